@@ -1,0 +1,128 @@
+"""Exact soft Q value iteration, Q <- r + gamma E[MM_eta Q(s', .)] ([softDMP] Eqs. (2)-(4), V.A)."""
+from __future__ import annotations
+
+import math
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from softdmp_jax.operators import mellowmax
+from softdmp_jax.tabular.mdp import TabularMDP
+
+
+@flax.struct.dataclass
+class QVIResult:
+  """Batch shape B = broadcast shape of (eta, gamma).
+
+  q: Q*_eta, B + [S, A]. v: V*_eta = MM_eta Q*, B + [S] (0 at absorbing states).
+  iterations: B, sweeps until this lane's residual was first seen <= tol (checked every
+  `check_every` sweeps, so a multiple of it). residual: B, the lane's last sup-norm change.
+  """
+
+  q: jax.Array
+  v: jax.Array
+  iterations: jax.Array
+  residual: jax.Array
+
+
+def state_values(mdp: TabularMDP, q: jax.Array, eta, axis: int = -1) -> jax.Array:
+  """V(s) = MM_eta Q(s, .), and 0 at absorbing states ([softDMP] Eq. (2)).
+
+  `q` has its state axis just before the action `axis`, and any batch axes after it
+  broadcast against `eta`.
+  """
+  v = mellowmax(q, eta, axis=axis)
+  absorbing = mdp.absorbing.reshape(mdp.absorbing.shape + (1,) * (v.ndim - 1))
+  return jnp.where(absorbing, 0.0, v)
+
+
+def expected_next_value(mdp: TabularMDP, v: jax.Array) -> jax.Array:
+  """E[V(s') | s, a] for v of shape [S, ...]: a gather for deterministic MDPs (O(S A) per
+  sweep instead of the dense O(S^2 A) matmul), else a contraction with P."""
+  if mdp.next_state is not None:
+    return v[mdp.next_state]
+  return jnp.einsum("sat,t...->sa...", mdp.transitions, v)
+
+
+def bellman_backup(mdp: TabularMDP, q: jax.Array, eta, gamma, r_sa=None) -> jax.Array:
+  """(T_eta Q)(s, a) = r(s, a) + gamma E[MM_eta Q(s', .)] for Q of shape [S, A, lanes...]."""
+  r_sa = mdp.expected_reward() if r_sa is None else r_sa
+  r_sa = r_sa.reshape(r_sa.shape + (1,) * (q.ndim - 2))
+  return r_sa + gamma * expected_next_value(mdp, state_values(mdp, q, eta, axis=1))
+
+
+def _qvi_lanes(mdp: TabularMDP, eta, gamma, tol, max_iters, check_every):
+  """QVI for a vector of lanes; Q is [S, A, L] so the action reduction is a vector op."""
+  r_sa = mdp.expected_reward()
+  n_lanes = eta.shape[0]
+
+  def sweeps(q):
+    for _ in range(check_every - 1):
+      q = bellman_backup(mdp, q, eta, gamma, r_sa)
+    return q
+
+  def cond(carry):
+    _, it, res, _ = carry
+    return (jnp.max(res) > tol) & (it < max_iters)
+
+  def body(carry):
+    q, it, res, iters = carry
+    q_prev = sweeps(q)
+    q = bellman_backup(mdp, q_prev, eta, gamma, r_sa)
+    it = it + check_every
+    lane_res = jnp.max(jnp.abs(q - q_prev), axis=(0, 1))
+    iters = jnp.where(res > tol, it, iters)
+    return q, it, lane_res, iters
+
+  init = (jnp.zeros(r_sa.shape + (n_lanes,), r_sa.dtype), jnp.asarray(0, jnp.int32),
+          jnp.full((n_lanes,), jnp.inf, r_sa.dtype), jnp.zeros((n_lanes,), jnp.int32))
+  q, _, res, iters = jax.lax.while_loop(cond, body, init)
+  iters = jnp.where(res > tol, max_iters, iters)
+  q = jnp.moveaxis(q, -1, 0)
+  return q, iters, res
+
+
+def q_value_iteration(mdp: TabularMDP, eta, gamma, tol: float = 1e-6, max_iters: int = 10_000,
+                      *, chunk: int = 256, check_every: int = 4) -> QVIResult:
+  """Iterate the soft Bellman operator from Q = 0 until sup|Q_k+1 - Q_k| <= tol.
+
+  The operator is a gamma-contraction for every eta (mellowmax is a non-expansion), so the
+  iteration converges from any start. `eta` and `gamma` may be arrays of any broadcastable
+  shapes B (for example a whole eta grid): the lanes are laid on the minor axis of Q, split
+  into chunks of `chunk` lanes that stay in cache, and each chunk runs its own `while_loop`
+  until its slowest lane converges. Pure and jit-able; eta and gamma may be traced, and
+  `jax.vmap` over eta, gamma or a batch of same-shape MDPs works too.
+
+  Args:
+    mdp: the MDP.
+    eta: entropy parameter(s) in [-inf, +inf], shape broadcastable with `gamma`.
+    gamma: discount(s) in [0, 1).
+    tol: sup-norm tolerance on successive Q iterates.
+    max_iters: cap on sweeps.
+    chunk: lanes per while-loop (static).
+    check_every: sweeps between convergence checks (static).
+
+  Returns:
+    QVIResult with batch shape B.
+  """
+  dtype = mdp.transitions.dtype
+  eta, gamma = jnp.broadcast_arrays(jnp.asarray(eta, dtype), jnp.asarray(gamma, dtype))
+  batch = eta.shape
+  n = math.prod(batch)
+  chunk = max(1, min(chunk, n))
+  n_chunks = -(-n // chunk)
+  pad = n_chunks * chunk - n
+
+  def lanes(x):  # pad by repeating the last lane, so padding converges with the rest
+    x = x.reshape(-1)
+    return jnp.concatenate([x, jnp.broadcast_to(x[-1:], (pad,))]).reshape(n_chunks, chunk)
+
+  q, iters, res = jax.lax.map(
+      lambda eg: _qvi_lanes(mdp, eg[0], eg[1], tol, max_iters, check_every),
+      (lanes(eta), lanes(gamma)))
+  q = q.reshape((-1,) + q.shape[2:])[:n]
+  unflat = lambda x: x.reshape(batch + x.shape[1:])
+  q, iters, res = unflat(q), unflat(iters.reshape(-1)[:n]), unflat(res.reshape(-1)[:n])
+  v = jnp.where(mdp.absorbing, 0.0, mellowmax(q, eta[..., None], axis=-1))
+  return QVIResult(q=q, v=v, iterations=iters, residual=res)

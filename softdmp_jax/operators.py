@@ -121,6 +121,22 @@ def mellowmax(q: Array, eta, axis: int = -1) -> Array:
   return _mellowmax(q, e, axis)
 
 
+def _policy_parts(q: Array, eta, axis: int):
+  """Shared set-up of the policies: eta broadcast, the +-inf flag and the tie mask."""
+  q = jnp.asarray(q)
+  chex.assert_rank(q, {i for i in range(1, 9)})
+  chex.assert_type(q, float)
+  axis = axis % q.ndim
+  e = _expand_eta(_as_eta(eta, q.dtype), q, axis)
+  is_inf = jnp.isinf(e)
+  extreme = jnp.where(e > 0, jnp.max(q, axis, keepdims=True), jnp.min(q, axis, keepdims=True))
+  ties = q == jax.lax.stop_gradient(extreme)
+  n_ties = jnp.sum(ties, axis=axis, keepdims=True).astype(q.dtype)
+  # eta * q on a finite eta wherever it is read, so no inf * 0 reaches a gradient.
+  logits = jnp.where(is_inf, 0.0, e) * q
+  return q, axis, is_inf, ties, n_ties, logits
+
+
 def log_soft_policy(q: Array, eta, axis: int = -1) -> Array:
   """log pi(a) with pi(a) ∝ exp(eta q_a), for eta in [-inf, +inf].
 
@@ -135,28 +151,16 @@ def log_soft_policy(q: Array, eta, axis: int = -1) -> Array:
   Returns:
     log-probabilities, the shape of `q`.
   """
-  q = jnp.asarray(q)
-  chex.assert_rank(q, {i for i in range(1, 9)})
-  chex.assert_type(q, float)
-  eta = _as_eta(eta, q.dtype)
-  axis = axis % q.ndim
-  e = _expand_eta(eta, q, axis)
-  is_inf = jnp.isinf(e)
-
-  e_fin = jnp.where(is_inf, 0.0, e)
-  log_soft = jax.nn.log_softmax(e_fin * q, axis=axis)
-
-  extreme = jnp.where(e > 0, jnp.max(q, axis, keepdims=True), jnp.min(q, axis, keepdims=True))
-  ties = q == jax.lax.stop_gradient(extreme)
-  n_ties = jnp.sum(ties, axis=axis, keepdims=True).astype(q.dtype)
+  q, axis, is_inf, ties, n_ties, logits = _policy_parts(q, eta, axis)
   log_hard = jnp.where(ties, -jnp.log(n_ties), -jnp.inf)
-  return jnp.where(is_inf, log_hard, log_soft)
+  return jnp.where(is_inf, log_hard, jax.nn.log_softmax(logits, axis=axis))
 
 
 def soft_policy(q: Array, eta, axis: int = -1) -> Array:
   """pi(a) ∝ exp(eta q_a) for eta in [-inf, +inf] ([softDMP] Section IV.B).
 
-  Uniform over argmax ties at +inf, argmin ties at -inf, uniform at 0.
+  Uniform over argmax ties at +inf, argmin ties at -inf, uniform at 0. Equal to
+  exp(log_soft_policy), computed with one exponential per action.
 
   Args:
     q: action values, at least rank 1, floating.
@@ -166,7 +170,9 @@ def soft_policy(q: Array, eta, axis: int = -1) -> Array:
   Returns:
     probabilities summing to one along `axis`, the shape of `q`.
   """
-  return jnp.exp(log_soft_policy(q, eta, axis))
+  q, axis, is_inf, ties, n_ties, logits = _policy_parts(q, eta, axis)
+  hard = ties.astype(q.dtype) / n_ties
+  return jnp.where(is_inf, hard, jax.nn.softmax(logits, axis=axis))
 
 
 def flipped_policy(q_minus: Array, eta_minus, axis: int = -1) -> Array:
@@ -242,3 +248,30 @@ def discriminator(log_pi_plus: Array, log_pi_minus: Array) -> Array:
   floor = jnp.finfo(lp.dtype).min / 4
   diff = jnp.maximum(lm, floor) - jnp.maximum(lp, floor)
   return jax.nn.sigmoid(diff)
+
+
+def soft_q_target(r: Array, discount: Array, q_next: Array, eta, axis: int = -1) -> Array:
+  """Soft Q-learning target y = r + discount * MM_eta Q(s', .) ([softDMP] Section III).
+
+  The one backup every method shares: DQN is eta = +inf, SQL any eta; the MaxPain modules
+  use it with (r+, eta+) and (r-, eta-) ([softDMP] Section IV.A). `discount` carries
+  gamma * (1 - terminal).
+
+  Args:
+    r: rewards, shape B.
+    discount: gamma (1 - terminal), shape B.
+    q_next: next-state action values, B + [A] (action axis `axis`).
+    eta: entropy parameter, scalar or shape B.
+    axis: the action axis of `q_next`.
+
+  Returns:
+    targets, shape B.
+  """
+  chex.assert_equal_shape([r, discount])
+  return r + discount * mellowmax(q_next, eta, axis=axis)
+
+
+def split_reward(r: Array) -> tuple[Array, Array]:
+  """MaxPain reward split r+ = max(R, 0), r- = min(R, 0) ([softDMP] Section IV.A)."""
+  r = jnp.asarray(r)
+  return jnp.maximum(r, 0.0), jnp.minimum(r, 0.0)

@@ -17,7 +17,8 @@ class QVIResult:
 
   q: Q*_eta, B + [S, A]. v: V*_eta = MM_eta Q*, B + [S] (0 at absorbing states).
   iterations: B, sweeps until this lane's residual was first seen <= tol (checked every
-  `check_every` sweeps, so a multiple of it). residual: B, the lane's last sup-norm change.
+  `check_every` sweeps, so a multiple of it); the lane's Q is frozen there. residual: B,
+  the lane's sup-norm change at that last sweep (> tol only if max_iters was hit).
   """
 
   q: jax.Array
@@ -69,16 +70,17 @@ def _qvi_lanes(mdp: TabularMDP, eta, gamma, tol, max_iters, check_every):
   def body(carry):
     q, it, res, iters = carry
     q_prev = sweeps(q)
-    q = bellman_backup(mdp, q_prev, eta, gamma, r_sa)
-    it = it + check_every
-    lane_res = jnp.max(jnp.abs(q - q_prev), axis=(0, 1))
-    iters = jnp.where(res > tol, it, iters)
-    return q, it, lane_res, iters
+    q_new = bellman_backup(mdp, q_prev, eta, gamma, r_sa)
+    # A lane that has converged is frozen, so its result does not depend on which lanes
+    # share its chunk (and a sharded run equals a single-device one bitwise).
+    active = res > tol
+    res = jnp.where(active, jnp.max(jnp.abs(q_new - q_prev), axis=(0, 1)), res)
+    return (jnp.where(active, q_new, q), it + check_every, res,
+            jnp.where(active, it + check_every, iters))
 
   init = (jnp.zeros(r_sa.shape + (n_lanes,), r_sa.dtype), jnp.asarray(0, jnp.int32),
           jnp.full((n_lanes,), jnp.inf, r_sa.dtype), jnp.zeros((n_lanes,), jnp.int32))
   q, _, res, iters = jax.lax.while_loop(cond, body, init)
-  iters = jnp.where(res > tol, max_iters, iters)
   q = jnp.moveaxis(q, -1, 0)
   return q, iters, res
 

@@ -34,3 +34,55 @@ def q_value_iteration_np(transitions, rewards, absorbing, eta: float, gamma: flo
     if done:
       break
   return q, np.where(absorbing, 0.0, mellowmax_np(q, eta)), it
+
+
+def _policy_np(q, eta):
+  """pi ∝ exp(eta q) in float64, with tie-uniform limits."""
+  if np.isinf(eta):
+    ext = q.max() if eta > 0 else q.min()
+    ties = (q == ext).astype(np.float64)
+    return ties / ties.sum()
+  z = eta * q
+  p = np.exp(z - z.max())
+  return p / p.sum()
+
+
+def tabular_learning_np(next_state, rewards_sa, absorbing, start, method, eta, alpha, gamma,
+                        epsilon, uniforms, max_episode_steps):
+  """Plain-Python float64 loop of the tabular learner (softdmp_jax.tabular.learning), one
+  agent, consuming the given uniforms [T, 4]. eta/alpha/gamma are sequences over modules
+  (1 for "sql", [plus, minus] for the MaxPain methods). Returns (Q [M, S, A], episodes) with
+  episodes a list of (length, return, success)."""
+  n_s, n_a = next_state.shape
+  m = 1 if method == "sql" else 2
+  q = np.zeros((m, n_s, n_a))
+  s, ep_len, ep_ret, episodes = int(start), 0, 0.0, []
+  for u_explore, u_policy, u_disc, _ in np.asarray(uniforms, np.float64):
+    if method == "sql":
+      probs = _policy_np(q[0, s], abs(eta[0]))
+    else:
+      w = float(mellowmax_np(q[0, s], eta[0]) >= abs(mellowmax_np(q[1, s], eta[1])))
+      probs = w * _policy_np(q[0, s], eta[0]) + (1 - w) * _policy_np(q[1, s], -eta[1])
+    if u_explore < epsilon:
+      a = min(int(np.floor(u_explore / epsilon * n_a)), n_a - 1)
+    else:
+      a = min(int(np.sum(np.cumsum(probs) < u_policy * probs.sum())), n_a - 1)
+    s2, r = int(next_state[s, a]), float(rewards_sa[s, a])
+    terminal = bool(absorbing[s2])
+    r_m = [r] if method == "sql" else [max(r, 0.0), min(r, 0.0)]
+    mask = [1.0] * m
+    if method == "softdmp_sep":
+      p_plus, p_minus = _policy_np(q[0, s], eta[0])[a], _policy_np(q[1, s], eta[1])[a]
+      d = 0.5 if p_plus + p_minus == 0 else p_minus / (p_plus + p_minus)
+      neg = float(u_disc < d)
+      mask = [1.0 - neg, neg]
+    for i in range(m):
+      y = r_m[i] + gamma[i] * (1.0 - terminal) * mellowmax_np(q[i, s2], eta[i])
+      q[i, s, a] += mask[i] * alpha[i] * (y - q[i, s, a])
+    ep_len, ep_ret = ep_len + 1, ep_ret + r
+    if terminal or ep_len >= max_episode_steps:
+      episodes.append((ep_len, ep_ret, terminal))
+      s, ep_len, ep_ret = int(start), 0, 0.0
+    else:
+      s = s2
+  return q, episodes

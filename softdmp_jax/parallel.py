@@ -1,0 +1,69 @@
+"""Lay a batch of independent runs (agents, eta lanes) over the local devices.
+
+Every run in a batch is independent, so `shard_map` over a 1-D device mesh needs no
+communication: each device runs the same program on its slice of the batch. On a CPU, XLA
+gives a single program about one core; exposing each core as a host device
+(`use_all_cpu_cores`, called by the CLI before JAX starts its backend) runs one slice per
+core, which measured 1.8-3x faster on the 2-core development machine (docs/performance.md).
+"""
+from __future__ import annotations
+
+import functools
+import os
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec as P
+
+BATCH_AXIS = "batch"
+
+
+def use_all_cpu_cores(n: int | None = None) -> None:
+  """Expose the CPU cores as host devices; a no-op if XLA_FLAGS already sets a count.
+
+  Must run before JAX initialises its backends (before the first computation).
+  """
+  flags = os.environ.get("XLA_FLAGS", "")
+  if "xla_force_host_platform_device_count" in flags:
+    return
+  n = n or len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+  os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={max(1, n)}".strip()
+
+
+def batch_mesh(devices=None) -> Mesh:
+  """A 1-D mesh named 'batch' over `devices` (default: every local device)."""
+  devices = jax.local_devices() if devices is None else devices
+  return Mesh(np.asarray(devices), (BATCH_AXIS,))
+
+
+def pad_batch(tree, multiple: int):
+  """Pad every leaf's leading axis to a multiple of `multiple` by repeating its last entry
+  (a valid run, so padding never produces NaNs). Returns (padded, original size)."""
+  sizes = {x.shape[0] for x in jax.tree.leaves(tree)}
+  if len(sizes) != 1:
+    raise ValueError(f"all batched inputs need one leading size, got {sorted(sizes)}")
+  (n,) = sizes
+  pad = -n % multiple
+  if pad == 0:
+    return tree, n
+  grow = lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)], axis=0)
+  return jax.tree.map(grow, tree), n
+
+
+def sharded(fn: Callable, mesh: Mesh | None = None) -> Callable:
+  """Jit `fn(*batched)` with every input and output leaf split on its leading axis over
+  `mesh`. Inputs of any leading size N are padded to the device count and outputs cut
+  back to N; results equal the single-device run."""
+  mesh = batch_mesh() if mesh is None else mesh
+  spec = P(BATCH_AXIS)
+  mapped = jax.jit(jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
+
+  @functools.wraps(fn)
+  def run(*batched):
+    padded, n = pad_batch(batched, mesh.size)
+    out = mapped(*padded)
+    return jax.tree.map(lambda x: x[:n], out)
+
+  return run

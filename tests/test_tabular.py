@@ -1,0 +1,117 @@
+"""Tabular MDPs and exact QVI against float64 NumPy references and the paper's closed forms."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from softdmp_jax.tabular import mdp as mdps
+from softdmp_jax.tabular.qvi import q_value_iteration
+from softdmp_jax.tabular.reference import q_value_iteration_np
+
+INF = float("inf")
+FIG5_ETAS = (-INF, -1000, -100, -10, -1, -0.1, -0.01, 0, 0.01, 0.1, 1, 10, 100, 1000, INF)
+
+
+@pytest.fixture(scope="module")
+def grid():
+  return mdps.grid_maze()
+
+
+@pytest.fixture(scope="module")
+def chain():
+  return mdps.chain()
+
+
+def test_grid_layout_matches_notes(grid):
+  assert grid.num_states == 81 - 5 and grid.num_actions == 5
+  assert grid.cells[int(grid.start)] == (4, 3)
+  (goal,) = np.flatnonzero(np.asarray(grid.absorbing))
+  assert grid.cells[goal] == (4, 5)
+  walls = {(r, c) for r, row in enumerate(grid.layout) for c, ch in enumerate(row) if ch == "#"}
+  assert walls == {(r, 4) for r in range(1, 6)}
+  np.testing.assert_allclose(np.asarray(grid.transitions).sum(-1), 1.0)
+
+
+def test_chain_layout(chain):
+  r = np.asarray(chain.expected_reward())
+  assert r.shape == (21, 3)
+  np.testing.assert_allclose(r[[0, -1]], -0.1)
+  np.testing.assert_allclose(r[1:-1], 0.0)
+  ns = np.asarray(chain.next_state)
+  assert ns[0, 0] == 0 and ns[-1, 1] == 20 and ns[5, 0] == 4 and ns[5, 1] == 6 and ns[5, 2] == 5
+  assert not np.asarray(chain.absorbing).any()
+
+
+@pytest.mark.parametrize("which", ["chain", "grid"])
+def test_qvi_matches_float64_reference_all_fig5_etas(which, chain, grid):
+  m = chain if which == "chain" else grid
+  res = jax.jit(lambda e: q_value_iteration(m, e, 0.9, tol=5e-7))(
+      jnp.asarray(FIG5_ETAS, jnp.float32))
+  for i, eta in enumerate(FIG5_ETAS):
+    q_ref, v_ref, _ = q_value_iteration_np(m.transitions, m.rewards, m.absorbing, eta, 0.9,
+                                           tol=1e-12)
+    np.testing.assert_allclose(res.q[i], q_ref, atol=1e-5, err_msg=f"eta={eta}")
+    np.testing.assert_allclose(res.v[i], v_ref, atol=1e-5, err_msg=f"eta={eta}")
+  assert np.all(np.asarray(res.residual) <= 5e-7)
+
+
+def test_grid_min_levels_and_max_zero(grid):
+  # tol = 0: iterate to the float32 fixed point itself
+  res = q_value_iteration(grid, jnp.asarray([-INF, INF]), 0.9, tol=0.0, max_iters=2000)
+  assert np.all(np.asarray(res.iterations) < 2000)
+  v_min, v_max = np.asarray(res.v[0]), np.asarray(res.v[1])
+  goal = np.asarray(grid.absorbing)
+  assert v_min[goal] == 0.0
+  levels = np.unique(np.round(v_min[~goal], 6))
+  np.testing.assert_allclose(levels, [-1.0, -0.9, -0.81], atol=1e-6)
+  np.testing.assert_allclose(v_min[~goal], np.round(v_min[~goal], 2), atol=1e-5)
+  assert np.all(v_max == 0.0)
+
+
+def test_batched_eta_gamma_vmap_and_mdp_batch(chain):
+  etas = jnp.asarray([-10.0, 0.0, 10.0])
+  gammas = jnp.asarray([0.5, 0.9])
+  grid_res = q_value_iteration(chain, etas[:, None], gammas[None, :])
+  assert grid_res.q.shape == (3, 2, 21, 3) and grid_res.iterations.shape == (3, 2)
+  one = q_value_iteration(chain, 10.0, 0.5)
+  np.testing.assert_allclose(grid_res.q[2, 0], one.q, rtol=1e-6, atol=1e-8)
+  by_vmap = jax.vmap(q_value_iteration, in_axes=(None, 0, None))(chain, etas, 0.9)
+  np.testing.assert_allclose(by_vmap.q, grid_res.q[:, 1], atol=1e-6)  # op order differs
+  # A batch of same-shape MDPs (different edge rewards) under vmap.
+  batch = jax.tree.map(lambda *x: jnp.stack(x), mdps.chain(edge_reward=-0.1),
+                       mdps.chain(edge_reward=-0.2))
+  res = jax.vmap(lambda m: q_value_iteration(m, -INF, 0.9, tol=0.0, max_iters=3000))(batch)
+  np.testing.assert_allclose(res.v[1], 2 * res.v[0], rtol=1e-5)
+
+
+def test_chunking_does_not_change_results(chain):
+  etas = jnp.linspace(-50.0, 50.0, 37)
+  a = q_value_iteration(chain, etas, 0.9, chunk=5)
+  b = q_value_iteration(chain, etas, 0.9, chunk=64)
+  np.testing.assert_array_equal(a.q, b.q)
+  np.testing.assert_array_equal(a.iterations, b.iterations)
+
+
+def test_dense_path_equals_gather_path(grid):
+  dense = grid.replace(next_state=None)
+  a = q_value_iteration(grid, -3.0, 0.9)
+  b = q_value_iteration(dense, -3.0, 0.9)
+  np.testing.assert_allclose(a.q, b.q, atol=1e-6)
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("...\n..\nS.G\n", "line 2 has 2 cells"),
+    ("S.x\n..G\n", "unknown cell characters ['x']"),
+    ("...\n..G\n", "exactly one 'S'"),
+    ("S.G\n..G\n", "exactly one 'G'"),
+    ("; only a comment\n", "empty"),
+])
+def test_malformed_grid_gives_one_clear_error(text, fragment):
+  with pytest.raises(mdps.MazeFormatError, match=None) as err:
+    mdps.grid_maze(text)
+  assert fragment in str(err.value)
+
+
+def test_unknown_grid_name():
+  with pytest.raises(FileNotFoundError, match="gridworld_umaze_9x9"):
+    mdps.grid_maze("no_such_maze")

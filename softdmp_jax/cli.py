@@ -1,0 +1,97 @@
+"""The `softdmp` command: run sweeps, list them, benchmark.
+
+  softdmp list
+  softdmp sweep sweeps/chain_eta.toml [--set qvi.gamma=0.95] [--out results]
+  softdmp bench tabular [--quick]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _cmd_list(args) -> int:
+  from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config
+
+  for path in sorted(SWEEP_DIR.glob("*.toml")):
+    try:
+      cfg = load_config(path)
+      desc = cfg["experiment"]["description"]
+      kind = cfg["experiment"]["kind"]
+    except ConfigError as err:
+      kind, desc = "invalid", str(err)
+    print(f"{path.stem:24s} {kind:18s} {desc}")
+  return 0
+
+
+def _cmd_sweep(args) -> int:
+  from softdmp_jax.config import ConfigError, load_config
+  from softdmp_jax.tabular.mdp import MazeFormatError
+
+  try:
+    cfg = load_config(args.config, args.set or [])
+    from softdmp_jax.sweeps import build_mdp
+
+    build_mdp(cfg["mdp"])  # a bad maze fails here, before anything compiles
+  except (ConfigError, MazeFormatError, FileNotFoundError) as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
+  if args.dry_run:
+    import json
+
+    print(json.dumps(cfg, indent=2, default=str))
+    return 0
+  from softdmp_jax.sweeps import run_sweep
+
+  try:
+    out = run_sweep(cfg, args.out, progress=not args.no_progress)
+  except KeyboardInterrupt:
+    print("softdmp: interrupted", file=sys.stderr)
+    return 130
+  print(f"results: {out}")
+  return 0
+
+
+def _cmd_bench(args) -> int:
+  from softdmp_jax import bench
+
+  return bench.main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+  p = argparse.ArgumentParser(prog="softdmp", description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+  p.add_argument("--devices", type=int, default=None,
+                 help="CPU only: host devices to expose (default: one per core)")
+  sub = p.add_subparsers(dest="command", required=True)
+
+  sp = sub.add_parser("list", help="list the shipped sweep configs")
+  sp.set_defaults(fn=_cmd_list)
+
+  sp = sub.add_parser("sweep", help="run one sweep config")
+  sp.add_argument("config", help="a TOML file, or the name of one in sweeps/")
+  sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                  help="override a config value (TOML syntax), repeatable")
+  sp.add_argument("--out", default="results", help="results root (default: results/)")
+  sp.add_argument("--no-progress", action="store_true", help="no progress bars")
+  sp.add_argument("--dry-run", action="store_true", help="validate and print the config")
+  sp.set_defaults(fn=_cmd_sweep)
+
+  sp = sub.add_parser("bench", help="benchmarks (numbers for docs/performance.md)")
+  sp.add_argument("target", choices=["tabular"])
+  sp.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
+  sp.add_argument("--out", default=None, help="write the results as JSON here")
+  sp.set_defaults(fn=_cmd_bench)
+  return p
+
+
+def main(argv=None) -> int:
+  args = build_parser().parse_args(argv)
+  from softdmp_jax.parallel import use_all_cpu_cores
+
+  use_all_cpu_cores(args.devices)  # before JAX starts a backend
+  return args.fn(args)
+
+
+if __name__ == "__main__":
+  sys.exit(main())

@@ -1,0 +1,158 @@
+"""Figures of the paper's tabular experiments (Figs 1, 2, 3, 5), drawn with matplotlib."""
+from __future__ import annotations
+
+import math
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display needed
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from softdmp_jax.tabular.mdp import TabularMDP  # noqa: E402
+
+_ARROWS = {"up": (0, -1), "down": (0, 1), "left": (-1, 0), "right": (1, 0)}
+
+
+def eta_label(eta: float) -> str:
+  if math.isinf(eta):
+    return "+inf" if eta > 0 else "-inf"
+  return f"{eta:g}"
+
+
+def _grid_of(mdp: TabularMDP, per_state: np.ndarray) -> np.ndarray:
+  rows, cols = len(mdp.layout), len(mdp.layout[0])
+  img = np.full((rows, cols), np.nan)
+  for s, (r, c) in enumerate(mdp.cells):
+    img[r, c] = per_state[s]
+  return img
+
+
+def _draw_maze(ax, mdp: TabularMDP):
+  rows, cols = len(mdp.layout), len(mdp.layout[0])
+  for r, row in enumerate(mdp.layout):
+    for c, ch in enumerate(row):
+      if ch == "#":
+        ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, color="0.25"))
+      elif ch in "SG":
+        ax.text(c, r + 0.36, ch, ha="center", va="center", fontsize=7, color="tab:blue",
+                weight="bold")
+  ax.set_xlim(-0.5, cols - 0.5)
+  ax.set_ylim(rows - 0.5, -0.5)
+  ax.set_xticks(range(cols))
+  ax.set_yticks(range(rows))
+  ax.tick_params(labelsize=6)
+
+
+def grid_values(mdp: TabularMDP, values: dict[str, np.ndarray], title: str):
+  """Fig 1: V* heat maps with the values written in each cell. values: {panel: [S]}."""
+  fig, axes = plt.subplots(1, len(values), figsize=(5.0 * len(values), 4.6))
+  axes = np.atleast_1d(axes)
+  vmin = min(np.min(v) for v in values.values())
+  vmax = max(max(np.max(v) for v in values.values()), vmin + 1e-9)
+  for ax, (name, v) in zip(axes, values.items()):
+    img = _grid_of(mdp, v)
+    im = ax.imshow(img, cmap="viridis", vmin=vmin, vmax=vmax)
+    for s, (r, c) in enumerate(mdp.cells):
+      ax.text(c, r - 0.08, f"{v[s]:.2f}", ha="center", va="center", fontsize=5.5,
+              color="white" if v[s] < (vmin + vmax) / 2 else "black")
+    _draw_maze(ax, mdp)
+    ax.set_title(name, fontsize=9)
+  fig.colorbar(im, ax=list(axes), shrink=0.8, label="V*")
+  fig.suptitle(title, fontsize=10)
+  return fig
+
+
+def tied_actions(q: np.ndarray, use_max: bool, rtol: float = 1e-6) -> np.ndarray:
+  """[S, A] bool: the actions within rtol of the row's max (or min)."""
+  ext = q.max(-1, keepdims=True) if use_max else q.min(-1, keepdims=True)
+  return np.abs(q - ext) <= rtol * np.maximum(1.0, np.abs(ext))
+
+
+def grid_policies(mdp: TabularMDP, panels: dict[str, np.ndarray], title: str):
+  """Fig 2: greedy action sets as arrows (all ties drawn), "stop" as a black bar.
+
+  panels: {title: [S, A] bool action sets}.
+  """
+  n = len(panels)
+  cols = 2 if n > 1 else 1
+  rows = -(-n // cols)
+  fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.4 * rows))
+  axes = np.atleast_1d(axes).ravel()
+  absorbing = np.asarray(mdp.absorbing)
+  for ax, (name, sets) in zip(axes, panels.items()):
+    _draw_maze(ax, mdp)
+    ax.set_aspect("equal")
+    ax.grid(False)
+    for s, (r, c) in enumerate(mdp.cells):
+      if absorbing[s]:
+        ax.add_patch(plt.Rectangle((c - 0.5, r - 0.5), 1, 1, color="tab:red", alpha=0.35))
+        continue
+      for a, name_a in enumerate(mdp.action_names):
+        if not sets[s, a]:
+          continue
+        if name_a == "stop":
+          ax.plot([c - 0.12, c + 0.12], [r, r], color="black", lw=2.5, solid_capstyle="butt")
+        else:
+          dx, dy = _ARROWS[name_a]
+          ax.annotate("", xy=(c + 0.45 * dx, r + 0.45 * dy), xytext=(c + 0.1 * dx, r + 0.1 * dy),
+                      arrowprops=dict(arrowstyle="-|>", lw=0.8, color="tab:green",
+                                      mutation_scale=6, shrinkA=0, shrinkB=0))
+    ax.set_title(name, fontsize=9)
+  for ax in axes[n:]:
+    ax.axis("off")
+  fig.suptitle(title, fontsize=10)
+  fig.tight_layout()
+  return fig
+
+
+def chain_values(etas, values: np.ndarray, title: str):
+  """Fig 5: V* against state for each eta; solid for eta <= 0 (min side), dashed for > 0."""
+  fig, ax = plt.subplots(figsize=(7.5, 4.2))
+  cmap = plt.get_cmap("coolwarm")
+  n = len(etas)
+  for i, (eta, v) in enumerate(zip(etas, values)):
+    ax.plot(np.arange(len(v)), v, ls="-" if eta <= 0 else "--", marker=".", ms=3,
+            color=cmap(i / max(n - 1, 1)), label=f"η={eta_label(eta)}")
+  ax.set_xlabel("state")
+  ax.set_ylabel("V*(s)")
+  ax.set_xticks(range(values.shape[-1]))
+  ax.legend(fontsize=6, ncol=3, loc="lower center")
+  ax.set_title(title, fontsize=10)
+  ax.grid(alpha=0.3)
+  fig.tight_layout()
+  return fig
+
+
+def smooth(x: np.ndarray, window: int) -> np.ndarray:
+  """Trailing moving average along the last axis (the first points average what exists)."""
+  x = np.asarray(x, np.float64)
+  c = np.cumsum(x, axis=-1)
+  out = c.copy()
+  out[..., window:] = c[..., window:] - c[..., :-window]
+  counts = np.minimum(np.arange(1, x.shape[-1] + 1), window)
+  return out / counts
+
+
+def learning_curves(curves: dict[str, dict[str, np.ndarray]], window: int, title: str):
+  """Fig 3: per-episode metrics, smoothed, mean and spread (+-1 std) over seeds.
+
+  curves: {label: {metric: [seeds, episodes]}}, episodes cut to the shortest seed.
+  """
+  metrics = list(next(iter(curves.values())))
+  fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 3.6))
+  axes = np.atleast_1d(axes)
+  for ax, metric in zip(axes, metrics):
+    for label, data in curves.items():
+      y = smooth(data[metric], window)
+      mean, std = y.mean(0), y.std(0)
+      x = np.arange(1, y.shape[-1] + 1)
+      (line,) = ax.plot(x, mean, label=label, lw=1.2)
+      ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("episode")
+    ax.set_ylabel(metric)
+    ax.grid(alpha=0.3)
+  axes[0].legend(fontsize=7)
+  fig.suptitle(title, fontsize=10)
+  fig.tight_layout()
+  return fig

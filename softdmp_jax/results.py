@@ -1,0 +1,111 @@
+"""Results folders: resolved config, raw arrays (.npz), summary CSV, figures and a manifest.
+
+Every file is written atomically (a temporary file renamed into place), so an interrupted
+sweep never leaves a half-written result, and finished parts stay on disk.
+"""
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import importlib.metadata
+import io
+import json
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "mujoco", "mujoco-mjx",
+            "matplotlib", "softdmp-jax")
+
+
+def atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
+  path.parent.mkdir(parents=True, exist_ok=True)
+  fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+  try:
+    with os.fdopen(fd, "wb") as f:
+      f.write(data)
+    os.replace(tmp, path)
+  except BaseException:
+    if os.path.exists(tmp):
+      os.unlink(tmp)
+    raise
+
+
+def save_json(path: pathlib.Path, obj) -> None:
+  atomic_write_bytes(path, (json.dumps(obj, indent=2, default=_jsonable) + "\n").encode())
+
+
+def _jsonable(x):
+  if isinstance(x, (np.floating, np.integer)):
+    return x.item()
+  if isinstance(x, np.ndarray):
+    return x.tolist()
+  return str(x)
+
+
+def save_npz(path: pathlib.Path, **arrays) -> None:
+  buf = io.BytesIO()
+  np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})
+  atomic_write_bytes(path, buf.getvalue())
+
+
+def save_csv(path: pathlib.Path, rows: list[dict]) -> None:
+  buf = io.StringIO()
+  writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+  writer.writeheader()
+  writer.writerows(rows)
+  atomic_write_bytes(path, buf.getvalue().encode())
+
+
+def save_figure(path: pathlib.Path, fig) -> None:
+  buf = io.BytesIO()
+  fig.savefig(buf, format="png", dpi=130, bbox_inches="tight")
+  atomic_write_bytes(path, buf.getvalue())
+
+
+def _git_commit() -> dict:
+  root = pathlib.Path(__file__).resolve().parents[1]
+  try:
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                            text=True, timeout=5).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                           capture_output=True, text=True, timeout=5).stdout.strip() != ""
+  except (OSError, subprocess.SubprocessError):
+    return {"commit": None, "dirty": None}
+  return {"commit": commit or None, "dirty": dirty if commit else None}
+
+
+def _versions() -> dict:
+  out = {"python": platform.python_version()}
+  for name in PACKAGES:
+    try:
+      out[name] = importlib.metadata.version(name)
+    except importlib.metadata.PackageNotFoundError:
+      out[name] = None
+  return out
+
+
+def device_info() -> dict:
+  import jax
+
+  devices = jax.devices()
+  return {"platform": devices[0].platform, "kind": devices[0].device_kind,
+          "count": len(devices), "host": platform.node(), "cpu_count": os.cpu_count()}
+
+
+def manifest(started: dt.datetime, wall_s: float, extra: dict | None = None) -> dict:
+  return {
+      "command": sys.argv,
+      "started": started.isoformat(timespec="seconds"),
+      "finished": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+      "wall_time_s": round(wall_s, 3),
+      "git": _git_commit(),
+      "versions": _versions(),
+      "device": device_info(),
+      **(extra or {}),
+  }

@@ -117,15 +117,12 @@ def main(args) -> int:
   print(f"bench tabular on {info['platform']} ({info['kind']}, {info['count']} device(s)), "
         f"{started:%Y-%m-%d}")
   report = {"date": f"{started:%Y-%m-%d}", "device": info}
-  report["qvi"] = bench_qvi(n_etas=500 if quick else 10_000, n_numpy=50 if quick else 10_000)
-  steps = 1000 if quick else 10_000
-  report["learning"] = [
-      bench_learning("sql", seeds=8 if quick else 64, n_eta=8 if quick else 64, n_steps=steps,
-                     numpy_agents=2 if quick else 8, numpy_steps=500 if quick else 5_000),
-      bench_learning("softdmp_sep", seeds=8 if quick else 64, n_eta=8 if quick else 64,
-                     n_steps=steps, numpy_agents=2 if quick else 8,
-                     numpy_steps=500 if quick else 5_000),
-  ]
+  n_etas = args.qvi_etas or (500 if quick else 10_000)
+  report["qvi"] = bench_qvi(n_etas=n_etas, n_numpy=min(n_etas, 50 if quick else 10_000))
+  grid = dict(seeds=args.seeds or (8 if quick else 64), n_eta=args.etas or (8 if quick else 64),
+              n_steps=args.steps or (1000 if quick else 10_000),
+              numpy_agents=2 if quick else 8, numpy_steps=500 if quick else 5_000)
+  report["learning"] = [bench_learning(m, **grid) for m in ("sql", "softdmp_sep")]
   report["wall_s"] = time.perf_counter() - t0
   q = report["qvi"]
   print("\n| benchmark | JAX, 1 device | JAX, all devices | baseline | ratio (all devices) |")

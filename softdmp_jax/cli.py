@@ -81,6 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("target", choices=["tabular"])
   sp.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
   sp.add_argument("--out", default=None, help="write the results as JSON here")
+  sp.add_argument("--qvi-etas", type=int, default=None, help="etas of the QVI benchmark")
+  sp.add_argument("--seeds", type=int, default=None, help="seeds of the learning grid")
+  sp.add_argument("--etas", type=int, default=None, help="etas of the learning grid")
+  sp.add_argument("--steps", type=int, default=None, help="steps per learning agent")
   sp.set_defaults(fn=_cmd_bench)
   return p
 

@@ -86,7 +86,7 @@ def _qvi_lanes(mdp: TabularMDP, eta, gamma, tol, max_iters, check_every):
 
 
 def q_value_iteration(mdp: TabularMDP, eta, gamma, tol: float = 1e-6, max_iters: int = 10_000,
-                      *, chunk: int = 256, check_every: int = 4) -> QVIResult:
+                      *, chunk: int | None = None, check_every: int = 8) -> QVIResult:
   """Iterate the soft Bellman operator from Q = 0 until sup|Q_k+1 - Q_k| <= tol.
 
   The operator is a gamma-contraction for every eta (mellowmax is a non-expansion), so the
@@ -102,7 +102,8 @@ def q_value_iteration(mdp: TabularMDP, eta, gamma, tol: float = 1e-6, max_iters:
     gamma: discount(s) in [0, 1).
     tol: sup-norm tolerance on successive Q iterates.
     max_iters: cap on sweeps.
-    chunk: lanes per while-loop (static).
+    chunk: lanes per while-loop (static); default 256 on a CPU (cache-sized), all lanes in
+      one loop on an accelerator (fewer, larger kernels).
     check_every: sweeps between convergence checks (static).
 
   Returns:
@@ -112,6 +113,8 @@ def q_value_iteration(mdp: TabularMDP, eta, gamma, tol: float = 1e-6, max_iters:
   eta, gamma = jnp.broadcast_arrays(jnp.asarray(eta, dtype), jnp.asarray(gamma, dtype))
   batch = eta.shape
   n = math.prod(batch)
+  if chunk is None:
+    chunk = 256 if jax.default_backend() == "cpu" else n
   chunk = max(1, min(chunk, n))
   n_chunks = -(-n // chunk)
   pad = n_chunks * chunk - n

@@ -37,12 +37,20 @@ def _timed(fn, *args, repeats=3):
   return first, best
 
 
+def _device_sets():
+  """One device, then all devices (skipped where there is only one)."""
+  sets = [("one_device", jax.devices()[:1])]
+  if len(jax.devices()) > 1:
+    sets.append(("all_devices", jax.devices()))
+  return sets
+
+
 def bench_qvi(n_etas: int, n_numpy: int, log=print) -> dict:
   mdp = chain()
   etas = np.concatenate([[-np.inf, np.inf, 0.0], np.linspace(-1000, 1000, n_etas - 3)])
   etas = etas.astype(np.float32)
   out = {"n_etas": n_etas, "gamma": 0.9, "tol": 1e-6, "mdp": "chain21"}
-  for name, devices in (("one_device", jax.devices()[:1]), ("all_devices", jax.devices())):
+  for name, devices in _device_sets():
     solve = sharded(lambda e: q_value_iteration(mdp, e, 0.9), batch_mesh(devices))
     first, best = _timed(solve, jnp.asarray(etas))
     out[name] = {"devices": len(devices), "compile_and_first_run_s": first, "run_s": best}
@@ -54,6 +62,7 @@ def bench_qvi(n_etas: int, n_numpy: int, log=print) -> dict:
     q_value_iteration_np(mdp.transitions, mdp.rewards, mdp.absorbing, float(e), 0.9)
   per_eta = (time.perf_counter() - t) / n_numpy
   out["numpy"] = {"etas_timed": n_numpy, "s_per_eta": per_eta, "loop_s": per_eta * n_etas}
+  out.setdefault("all_devices", out["one_device"])
   for name in ("one_device", "all_devices"):
     out[name]["speedup_vs_numpy"] = out["numpy"]["loop_s"] / out[name]["run_s"]
   log(f"  NumPy float64 loop: {per_eta * 1e3:.2f} ms/eta -> {per_eta * n_etas:.1f} s for "
@@ -80,7 +89,7 @@ def bench_learning(method: str, seeds: int, n_eta: int, n_steps: int, numpy_agen
   keys = jax.random.split(jax.random.key(0), n)
   out = {"method": method, "agents": n, "seeds": seeds, "etas": n_eta, "steps": n_steps,
          "mdp": mdp.name}
-  for name, devices in (("one_device", jax.devices()[:1]), ("all_devices", jax.devices())):
+  for name, devices in _device_sets():
     (hp_p, keys_p), _ = pad_batch((hp, keys), len(devices))
     train = sharded(trainer.train, batch_mesh(devices))
     first, best = _timed(train, keys_p, hp_p, repeats=2)
@@ -103,6 +112,7 @@ def bench_learning(method: str, seeds: int, n_eta: int, n_steps: int, numpy_agen
   rate_np = total / (time.perf_counter() - t)
   out["numpy"] = {"agents_timed": numpy_agents, "steps_each": numpy_steps,
                   "agent_steps_per_s": rate_np}
+  out.setdefault("all_devices", out["one_device"])
   for name in ("one_device", "all_devices"):
     out[name]["speedup_vs_numpy"] = out[name]["agent_steps_per_s"] / rate_np
   log(f"  Python/NumPy loop: {rate_np / 1e3:.1f} k agent-steps/s")

@@ -18,7 +18,7 @@ class QVIResult:
   q: Q*_eta, B + [S, A]. v: V*_eta = MM_eta Q*, B + [S] (0 at absorbing states).
   iterations: B, sweeps until this lane's residual was first seen <= tol (checked every
   `check_every` sweeps, so a multiple of it); the lane's Q is frozen there. residual: B,
-  the lane's sup-norm change at that last sweep (> tol only if max_iters was hit).
+  the lane's residual at that last check (> tol only if max_iters was hit).
   """
 
   q: jax.Array
@@ -54,40 +54,47 @@ def bellman_backup(mdp: TabularMDP, q: jax.Array, eta, gamma, r_sa=None) -> jax.
 
 
 def _qvi_lanes(mdp: TabularMDP, eta, gamma, tol, max_iters, check_every):
-  """QVI for a vector of lanes; Q is [S, A, L] so the action reduction is a vector op."""
+  """QVI for a vector of lanes, iterating V = MM_eta(r + gamma E V) on V [S, L] (lanes minor,
+  so the action reduction is a vector op); Q is formed once at the end. The Q iterates are
+  those of Q <- T Q from Q = 0, since Q_k+1 = r + gamma E V_k."""
   r_sa = mdp.expected_reward()
-  n_lanes = eta.shape[0]
+  r = r_sa.reshape(r_sa.shape + (1,))
 
-  def sweeps(q):
-    for _ in range(check_every - 1):
-      q = bellman_backup(mdp, q, eta, gamma, r_sa)
-    return q
+  def sweep(v):
+    return state_values(mdp, r + gamma * expected_next_value(mdp, v), eta, axis=1)
 
   def cond(carry):
     _, it, res, _ = carry
     return (jnp.max(res) > tol) & (it < max_iters)
 
   def body(carry):
-    q, it, res, iters = carry
-    q_prev = sweeps(q)
-    q_new = bellman_backup(mdp, q_prev, eta, gamma, r_sa)
-    # A lane that has converged is frozen, so its result does not depend on which lanes
-    # share its chunk (and a sharded run equals a single-device one bitwise).
+    v, it, res, iters = carry
+    v_prev = v
+    for _ in range(check_every - 1):
+      v_prev = sweep(v_prev)
+    v_new = sweep(v_prev)
+    # sup|Q_k+1 - Q_k| = gamma sup|E (V_k - V_k-1)| <= gamma sup|V_k - V_k-1| (equal when
+    # every state is some successor). A converged lane is frozen, so its result does not
+    # depend on which lanes share its chunk (a sharded run equals a single-device one).
     active = res > tol
-    res = jnp.where(active, jnp.max(jnp.abs(q_new - q_prev), axis=(0, 1)), res)
-    return (jnp.where(active, q_new, q), it + check_every, res,
+    res = jnp.where(active, gamma * jnp.max(jnp.abs(v_new - v_prev), axis=0), res)
+    return (jnp.where(active, v_new, v), it + check_every, res,
             jnp.where(active, it + check_every, iters))
 
-  init = (jnp.zeros(r_sa.shape + (n_lanes,), r_sa.dtype), jnp.asarray(0, jnp.int32),
+  n_lanes = eta.shape[0]
+  init = (jnp.zeros((mdp.num_states, n_lanes), r_sa.dtype), jnp.asarray(0, jnp.int32),
           jnp.full((n_lanes,), jnp.inf, r_sa.dtype), jnp.zeros((n_lanes,), jnp.int32))
-  q, _, res, iters = jax.lax.while_loop(cond, body, init)
-  q = jnp.moveaxis(q, -1, 0)
-  return q, iters, res
+  v, _, res, iters = jax.lax.while_loop(cond, body, init)
+  q = r + gamma * expected_next_value(mdp, v)
+  return jnp.moveaxis(q, -1, 0), jnp.moveaxis(state_values(mdp, q, eta, axis=1), -1, 0), iters, res
 
 
 def q_value_iteration(mdp: TabularMDP, eta, gamma, tol: float = 1e-6, max_iters: int = 10_000,
                       *, chunk: int | None = None, check_every: int = 8) -> QVIResult:
   """Iterate the soft Bellman operator from Q = 0 until sup|Q_k+1 - Q_k| <= tol.
+
+  (The residual used is gamma sup_s |V_k+1(s) - V_k(s)|, which bounds sup|Q_k+1 - Q_k| from
+  above and equals it when every state is the successor of some state-action pair.)
 
   The operator is a gamma-contraction for every eta (mellowmax is a non-expansion), so the
   iteration converges from any start. `eta` and `gamma` may be arrays of any broadcastable
@@ -123,11 +130,8 @@ def q_value_iteration(mdp: TabularMDP, eta, gamma, tol: float = 1e-6, max_iters:
     x = x.reshape(-1)
     return jnp.concatenate([x, jnp.broadcast_to(x[-1:], (pad,))]).reshape(n_chunks, chunk)
 
-  q, iters, res = jax.lax.map(
+  q, v, iters, res = jax.lax.map(
       lambda eg: _qvi_lanes(mdp, eg[0], eg[1], tol, max_iters, check_every),
       (lanes(eta), lanes(gamma)))
-  q = q.reshape((-1,) + q.shape[2:])[:n]
-  unflat = lambda x: x.reshape(batch + x.shape[1:])
-  q, iters, res = unflat(q), unflat(iters.reshape(-1)[:n]), unflat(res.reshape(-1)[:n])
-  v = jnp.where(mdp.absorbing, 0.0, mellowmax(q, eta[..., None], axis=-1))
-  return QVIResult(q=q, v=v, iterations=iters, residual=res)
+  unflat = lambda x: x.reshape((-1,) + x.shape[2:])[:n].reshape(batch + x.shape[2:])
+  return QVIResult(q=unflat(q), v=unflat(v), iterations=unflat(iters), residual=unflat(res))

@@ -1,0 +1,84 @@
+"""The command line: configs validated before anything runs, sweeps write complete results."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from softdmp_jax import cli
+from softdmp_jax.config import ConfigError, load_config
+
+
+@pytest.mark.parametrize("override, fragment", [
+    ("qvi.gamma=1.0", "qvi.gamma: gamma must lie in [0, 1)"),
+    ("qvi.gamma=-0.1", "qvi.gamma: gamma must lie in [0, 1)"),
+    ("qvi.eta=[0.0, nan]", "qvi.eta[1]: NaN is not allowed as an eta"),
+    ("qvi.etta=[1.0]", "unknown key 'qvi.etta'"),
+    ("solver.tol=1e-3", "unknown section 'solver'"),
+    ("mdp.kind='torus'", "mdp.kind: must be one of ['grid', 'chain']"),
+    ("qvi.max_iters=1.5", "qvi.max_iters: expected an integer"),
+])
+def test_bad_values_give_one_message_naming_the_key(override, fragment):
+  with pytest.raises(ConfigError) as err:
+    load_config("chain_eta", [override])
+  assert fragment in str(err.value)
+  assert "chain_eta.toml" in str(err.value)
+
+
+def test_learning_config_checks():
+  with pytest.raises(ConfigError, match="eta_plus >= 0"):
+    load_config("gridworld_qlearning", ["run=[{method='softdmp_one', eta_plus=-1.0, eta_minus=-1.0}]"])
+  with pytest.raises(ConfigError, match="takes eta"):
+    load_config("gridworld_qlearning", ["run=[{method='sql'}]"])
+  with pytest.raises(ConfigError, match="multiple of learning.chunk_steps"):
+    load_config("gridworld_qlearning", ["learning.n_steps=1500"])
+  with pytest.raises(ConfigError, match="no such sweep config"):
+    load_config("no_such_sweep")
+
+
+def test_cli_rejects_malformed_maze_before_running(tmp_path, capsys):
+  bad = tmp_path / "bad.txt"
+  bad.write_text("S..\n.#\n..G\n")
+  code = cli.main(["sweep", "gridworld_qvi", "--set", f"mdp.maze='{bad}'", "--out",
+                   str(tmp_path)])
+  err = capsys.readouterr().err
+  assert code == 2 and "line 2 has 2 cells" in err and err.count("\n") == 1
+  assert not (tmp_path / "gridworld_qvi").exists()
+
+
+def test_list_shows_shipped_sweeps(capsys):
+  assert cli.main(["list"]) == 0
+  out = capsys.readouterr().out
+  for name in ("chain_eta", "gridworld_qvi", "gridworld_qlearning"):
+    assert name in out
+  assert "invalid" not in out
+
+
+def test_qvi_sweep_writes_results(tmp_path):
+  assert cli.main(["sweep", "gridworld_qvi", "--no-progress", "--out", str(tmp_path),
+                   "--set", "qvi.eta=[-inf, 0.0, inf]"]) == 0
+  out = tmp_path / "gridworld_qvi"
+  for f in ("config.json", "manifest.json", "arrays.npz", "summary.csv", "grid_values.png",
+            "grid_policies.png"):
+    assert (out / f).is_file(), f
+  rows = list(csv.DictReader(open(out / "summary.csv")))
+  assert [r["eta"] for r in rows] == ["-inf", "0", "+inf"]
+  assert all(r["converged"] == "True" for r in rows)
+  arrays = np.load(out / "arrays.npz")
+  assert arrays["v"].shape == (3, 76)
+  manifest = json.load(open(out / "manifest.json"))
+  assert manifest["versions"]["jax"] and manifest["device"]["platform"] == "cpu"
+  assert json.load(open(out / "config.json"))["qvi"]["eta"][1] == 0.0
+
+
+def test_learning_sweep_small(tmp_path):
+  assert cli.main(["sweep", "gridworld_qlearning", "--no-progress", "--out", str(tmp_path),
+                   "--set", "learning.seeds=2", "--set", "learning.n_steps=1000",
+                   "--set", "learning.chunk_steps=500", "--set", "learning.max_episodes=50"]) == 0
+  out = tmp_path / "gridworld_qlearning"
+  rows = list(csv.DictReader(open(out / "summary.csv")))
+  assert len(rows) == 3 and all(float(r["episodes_mean"]) > 0 for r in rows)
+  assert (out / "learning_curves.png").is_file()
+  assert (out / "groups" / "sql.npz").is_file() and (out / "groups" / "softdmp_sep.npz").is_file()
+  group = np.load(out / "groups" / "sql.npz")
+  assert group["q"].shape[0] == 4 and np.all(group["steps"] == 1000)

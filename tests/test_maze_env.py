@@ -1,0 +1,228 @@
+"""MJX mazes against MuJoCo's C engine (mj_step, mj_ray) and the task's rules."""
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from softdmp_jax.envs import sensors
+from softdmp_jax.envs.layout import ROBOT, ROBOT_MAZES, LayoutError, load_layout
+from softdmp_jax.envs.maze_env import make_env
+
+
+@pytest.fixture(scope="module")
+def env():
+  return make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
+                  start_noise_xy=0.0, start_noise_heading=0.0, max_episode_steps=2000)
+
+
+@pytest.fixture(scope="module")
+def step(env):
+  return jax.jit(env.step)
+
+
+def c_rollout(env, qpos0, actions):
+  """The same control law stepped with MuJoCo's C engine."""
+  m = env.mj_model
+  d = mujoco.MjData(m)
+  d.qpos[:] = qpos0
+  mujoco.mj_forward(m, d)
+  table = np.asarray(env._actions, np.float64)
+  out, contact = [], []
+  for a in actions:
+    v, w = table[a]
+    touched = False
+    for _ in range(env.options.substeps):
+      th = d.qpos[2]
+      d.ctrl[:] = [v * np.cos(th), v * np.sin(th), w]
+      mujoco.mj_step(m, d)
+      touched |= d.ncon > 0
+    out.append(d.qpos.copy())
+    contact.append(touched)
+  return np.asarray(out), np.asarray(contact)
+
+
+def free_poses(layout, n, rng, margin=0.3):
+  cells = [(r, c) for r, row in enumerate(layout.grid) for c, ch in enumerate(row) if ch in ".SG"]
+  rows = len(layout.grid)
+  out = []
+  while len(out) < n:
+    r, c = cells[rng.integers(len(cells))]
+    x, y = c * layout.cell, (rows - 1 - r) * layout.cell
+    x, y = x + rng.uniform(-0.1, 0.1), y + rng.uniform(-0.1, 0.1)
+    b = layout.boxes
+    dx = np.maximum(np.abs(x - b[:, 0]) - b[:, 2], 0)
+    dy = np.maximum(np.abs(y - b[:, 1]) - b[:, 3], 0)
+    if np.min(np.hypot(dx, dy)) > margin:
+      out.append((x, y, rng.uniform(-np.pi, np.pi)))
+  return out
+
+
+def test_layouts_load_and_merge_walls():
+  u = load_layout("umaze")
+  x0, x1, y0, y1 = u.extent
+  np.testing.assert_allclose([x1 - x0, y1 - y0], [5.5 + 0.15, 4.0 + 0.15])
+  assert len(u.boxes) == 6  # 4 outer walls (the left one cut by the divider) + divider
+  divider = [b for b in u.boxes if abs(b[1] - 2.0) < 1e-9 and b[3] < 0.1]
+  assert len(divider) == 1 and abs(2 * divider[0][2] - (3.5 + 0.15)) < 1e-9
+  for name in ROBOT_MAZES:
+    lay = load_layout(name)
+    assert 4 <= len(lay.boxes) <= 10, name
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("cell = 0.25\nwall = 0.15\nwall_height = 0.5\n###\n#SX\n#G#\n", "line 5: unknown cell"),
+    ("cell = 0.25\nwall = 0.15\n###\n#S#\n#G#\n", "missing header line wall_height"),
+    ("cell = 0.25\nwall = 0.15\nwall_height = 0.5\nsize = 3\n###\n", "line 4: unknown header"),
+    ("cell = x\nwall = 0.15\nwall_height = 0.5\n###\n", "cell needs a number"),
+    ("cell = 0.25\nwall = 0.15\nwall_height = 0.5\n####\n#SS#\n#G.#\n####\n", "exactly one 'S'"),
+])
+def test_malformed_maze_file(tmp_path, text, fragment):
+  path = tmp_path / "bad.txt"
+  path.write_text(text)
+  with pytest.raises(LayoutError) as err:
+    load_layout(path)
+  assert fragment in str(err.value)
+
+
+def test_unknown_maze_and_option():
+  with pytest.raises(FileNotFoundError, match="umaze"):
+    make_env("no_such_maze")
+  with pytest.raises(TypeError, match="unknown option 'n_beam'"):
+    make_env("umaze", n_beam=10)
+  with pytest.raises(ValueError, match="Waffle Pi"):
+    make_env("umaze", linear_velocity=0.5)
+
+
+@pytest.mark.parametrize("name", ROBOT_MAZES)
+def test_lidar_matches_mj_ray(name):
+  env = make_env(name, image_size=None, obs_keys=("lidar",), n_beams=360)
+  m, d = env.mj_model, mujoco.MjData(env.mj_model)
+  base = m.body("base").id
+  scan = jax.jit(lambda o, h: sensors.lidar_scan(env.scene, o, h, jnp.asarray(env.lidar_angles)))
+  geomid = np.zeros(1, np.int32)
+  for x, y, th in free_poses(env.layout, 8, np.random.default_rng(0)):
+    d.qpos[:] = [x, y, th]
+    mujoco.mj_forward(m, d)
+    origin = d.site("lidar").xpos.copy()
+    ours = np.asarray(scan(jnp.asarray(origin, jnp.float32), th))
+    ref = np.array([mujoco.mj_ray(m, d, origin, np.array([np.cos(a + th), np.sin(a + th), 0.0]),
+                                  None, 1, base, geomid) for a in env.lidar_angles])
+    ref = np.where(ref < 0, np.inf, ref)
+    assert np.array_equal(np.isfinite(ours), np.isfinite(ref))
+    hit = np.isfinite(ref)
+    np.testing.assert_allclose(ours[hit], ref[hit], atol=1e-4)
+
+
+def test_camera_depth_matches_mj_ray_and_sees_goal():
+  env = make_env("umaze", image_size=(12, 16), obs_keys=("image",))
+  m, d = env.mj_model, mujoco.MjData(env.mj_model)
+  base = m.body("base").id
+  cam = jax.jit(env.camera)
+  rays = np.asarray(env._camera_rays, np.float64)
+  geomid = np.zeros(1, np.int32)
+  # Facing the goal post from 1 m, plus random poses.
+  poses = [(1.5, 3.0, np.pi)] + free_poses(env.layout, 3, np.random.default_rng(1))
+  for i, (x, y, th) in enumerate(poses):
+    d.qpos[:] = [x, y, th]
+    mujoco.mj_forward(m, d)
+    img, depth = cam(jnp.asarray([x, y, th], jnp.float32))
+    assert img.shape == (12, 16, 3) and img.dtype == jnp.uint8
+    origin = d.site("camera").xpos.copy()
+    rot = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+    ref = np.array([mujoco.mj_ray(m, d, origin, rot @ r, None, 1, base, geomid) for r in rays])
+    ref = np.where(ref < 0, np.inf, ref).reshape(12, 16)
+    close = np.isfinite(ref) & (ref < 5.0)  # the C floor plane is finite; ours is not
+    np.testing.assert_allclose(np.asarray(depth)[close], ref[close], atol=1e-3, rtol=1e-4)
+    if i == 0:
+      red = (img[..., 0] > 150) & (img[..., 1] < 60)
+      assert red.sum() >= 4, "the goal post must be visible in the camera"
+
+
+def test_mjx_matches_c_engine_with_wall_contacts(env, step):
+  state = env.reset(jax.random.key(0))
+  rng = np.random.default_rng(0)
+  actions = np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)])  # into the far wall
+  qpos0 = np.asarray(state.data.qpos, np.float64)
+  ours, touched = [], []
+  for a in actions:
+    state = step(state, int(a))
+    ours.append(np.asarray(state.data.qpos))
+    touched.append(bool(state.info["collision"]))
+  ref, ref_contact = c_rollout(env, qpos0, actions)
+  assert ref_contact.sum() > 50, "the test path must press against walls"
+  np.testing.assert_allclose(np.asarray(ours), ref, atol=2e-4)
+  assert np.mean(np.asarray(touched) == ref_contact) > 0.97
+
+
+def test_collision_flag_iff_touching(env):
+  m, d = env.mj_model, mujoco.MjData(env.mj_model)
+  rng = np.random.default_rng(3)
+  r = ROBOT["collision_radius"]
+  checked = 0
+  for _ in range(300):
+    x, y = rng.uniform(0.0, 5.5), rng.uniform(0.0, 4.0)
+    qpos = np.array([x, y, rng.uniform(-3, 3)])
+    dist = float(env.wall_distance(jnp.asarray(qpos, jnp.float32)))
+    if abs(dist) < 1e-4 or dist < -r:  # skip the boundary and centres inside walls
+      continue
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    assert (dist < 0) == (d.ncon > 0), (qpos, dist, d.ncon)
+    checked += 1
+  assert checked > 200
+
+
+def _waypoint_action(env, qpos, target):
+  """Greedy discrete steering toward a waypoint."""
+  desired = np.arctan2(target[1] - qpos[1], target[0] - qpos[0])
+  err = (desired - qpos[2] + np.pi) % (2 * np.pi) - np.pi
+  turn = np.asarray(env.options.angular_velocities) * env.options.control_period
+  return int(np.argmin(np.abs(err - turn)))
+
+
+def test_scripted_path_reaches_goal(env, step):
+  state = env.reset(jax.random.key(1))
+  waypoints = [(4.6, 1.0), (4.6, 3.0), (0.5, 3.0)]
+  total, reached = 0.0, False
+  for _ in range(600):
+    qpos = np.asarray(state.data.qpos)
+    while len(waypoints) > 1 and np.hypot(*(np.asarray(waypoints[0]) - qpos[:2])) < 0.2:
+      waypoints.pop(0)
+    state = step(state, _waypoint_action(env, qpos, waypoints[0]))
+    total += float(state.reward)
+    if bool(state.done):
+      reached = True
+      break
+  assert reached and float(state.reward) == 5.0
+  assert int(state.info["episode_metrics"]["episode_length"]) > 200
+  assert bool(state.info["episode_metrics"]["success"])
+  # auto-reset: back at the start, counters zeroed
+  assert int(state.metrics["episode_length"]) == 0 and int(state.info["steps"]) == 0
+  np.testing.assert_allclose(np.asarray(state.data.qpos[:2]), env.layout.start, atol=1e-5)
+
+
+def test_vmap_equals_loop_truncation_and_shapes():
+  env = make_env("tmaze", image_size=(8, 10), obs_keys=("lidar", "image", "pose", "goal"),
+                 max_episode_steps=4, lidar_noise=0.01)
+  keys = jax.random.split(jax.random.key(5), 3)
+  actions = np.random.default_rng(2).integers(0, 5, (6, 3))
+  reset_v, step_v = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+  step_1 = jax.jit(env.step)
+  batch = reset_v(keys)
+  singles = [env.reset(k) for k in keys]
+  for t in range(6):
+    batch = step_v(batch, jnp.asarray(actions[t]))
+    singles = [step_1(s, int(a)) for s, a in zip(singles, actions[t])]
+    for i, s in enumerate(singles):
+      np.testing.assert_allclose(batch.data.qpos[i], s.data.qpos, atol=1e-6)
+      np.testing.assert_allclose(batch.obs["lidar"][i], s.obs["lidar"], atol=1e-5)
+      assert np.mean(np.asarray(batch.obs["image"][i]) != np.asarray(s.obs["image"])) < 0.02
+    assert bool(jnp.all(batch.truncated)) == (t == 3)
+  o = batch.obs
+  assert o["lidar"].shape == (3, 24) and o["lidar"].dtype == jnp.float32
+  assert o["image"].shape == (3, 8, 10, 3) and o["image"].dtype == jnp.uint8
+  assert o["pose"].shape == (3, 4) and o["goal"].shape == (3, 3)
+  assert float(o["lidar"].min()) >= 0.12 and float(o["lidar"].max()) <= 3.5
+  assert env.num_actions == 5 and env.lidar_angles.shape == (24,)
+  assert batch.reward.dtype == jnp.float32 and batch.done.dtype == jnp.bool_

@@ -3,6 +3,8 @@
   softdmp list
   softdmp sweep sweeps/chain_eta.toml [--set qvi.gamma=0.95] [--out results]
   softdmp bench tabular [--quick]
+  softdmp render umaze [--rollout 500]
+  softdmp bench env [--quick]
 """
 from __future__ import annotations
 
@@ -53,9 +55,29 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+  if args.target == "env":
+    from softdmp_jax.envs import bench as env_bench
+
+    return env_bench.main(args)
   from softdmp_jax import bench
 
   return bench.main(args)
+
+
+def _cmd_render(args) -> int:
+  from softdmp_jax.envs.layout import LayoutError
+
+  try:
+    from softdmp_jax.envs.render import render
+
+    out = args.out or f"results/render/{args.maze}.png"
+    path = render(args.maze, out, rollout_steps=args.rollout, seed=args.seed,
+                  image_size=(args.height, args.width))
+  except (LayoutError, FileNotFoundError, ValueError, TypeError) as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
+  print(f"wrote {path}")
+  return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,14 +99,29 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--dry-run", action="store_true", help="validate and print the config")
   sp.set_defaults(fn=_cmd_sweep)
 
+  sp = sub.add_parser("render", help="draw a robot maze: map, camera frame, lidar scan")
+  sp.add_argument("maze", help="umaze, tmaze, three_room, or a layout file")
+  sp.add_argument("--rollout", type=int, default=0, metavar="STEPS",
+                  help="also draw a random-policy rollout of this many control steps")
+  sp.add_argument("--seed", type=int, default=0)
+  sp.add_argument("--height", type=int, default=96, help="camera frame height (pixels)")
+  sp.add_argument("--width", type=int, default=128, help="camera frame width (pixels)")
+  sp.add_argument("--out", default=None, help="PNG path (default results/render/MAZE.png)")
+  sp.set_defaults(fn=_cmd_render)
+
   sp = sub.add_parser("bench", help="benchmarks (numbers for docs/performance.md)")
-  sp.add_argument("target", choices=["tabular"])
+  sp.add_argument("target", choices=["tabular", "env"])
   sp.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
   sp.add_argument("--out", default=None, help="write the results as JSON here")
   sp.add_argument("--qvi-etas", type=int, default=None, help="etas of the QVI benchmark")
   sp.add_argument("--seeds", type=int, default=None, help="seeds of the learning grid")
   sp.add_argument("--etas", type=int, default=None, help="etas of the learning grid")
-  sp.add_argument("--steps", type=int, default=None, help="steps per learning agent")
+  sp.add_argument("--steps", type=int, default=None, help="steps per agent or env")
+  sp.add_argument("--maze", default="umaze", help="env: the maze to time")
+  sp.add_argument("--batches", type=int, nargs="+", default=None, help="env: batch sizes")
+  sp.add_argument("--random-walk", action="store_true",
+                  help="env: also measure how often a random walk finds the goal")
+  sp.add_argument("--walkers", type=int, default=256, help="env: random-walk episodes per maze")
   sp.set_defaults(fn=_cmd_bench)
   return p
 

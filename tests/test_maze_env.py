@@ -21,6 +21,11 @@ def step(env):
   return jax.jit(env.step)
 
 
+@pytest.fixture(scope="module")
+def reset(env):
+  return jax.jit(env.reset)
+
+
 def c_rollout(env, qpos0, actions):
   """The same control law stepped with MuJoCo's C engine."""
   m = env.mj_model
@@ -139,8 +144,8 @@ def test_camera_depth_matches_mj_ray_and_sees_goal():
       assert red.sum() >= 4, "the goal post must be visible in the camera"
 
 
-def test_mjx_matches_c_engine_with_wall_contacts(env, step):
-  state = env.reset(jax.random.key(0))
+def test_mjx_matches_c_engine_with_wall_contacts(env, reset, step):
+  state = reset(jax.random.key(0))
   rng = np.random.default_rng(0)
   actions = np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)])  # into the far wall
   qpos0 = np.asarray(state.data.qpos, np.float64)
@@ -181,8 +186,8 @@ def _waypoint_action(env, qpos, target):
   return int(np.argmin(np.abs(err - turn)))
 
 
-def test_scripted_path_reaches_goal(env, step):
-  state = env.reset(jax.random.key(1))
+def test_scripted_path_reaches_goal(env, reset, step):
+  state = reset(jax.random.key(1))
   waypoints = [(4.6, 1.0), (4.6, 3.0), (0.5, 3.0)]
   total, reached = 0.0, False
   for _ in range(600):
@@ -210,7 +215,7 @@ def test_vmap_equals_loop_truncation_and_shapes():
   reset_v, step_v = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
   step_1 = jax.jit(env.step)
   batch = reset_v(keys)
-  singles = [env.reset(k) for k in keys]
+  singles = [jax.tree.map(lambda x, i=i: x[i], batch) for i in range(3)]
   for t in range(6):
     batch = step_v(batch, jnp.asarray(actions[t]))
     singles = [step_1(s, int(a)) for s, a in zip(singles, actions[t])]

@@ -1,0 +1,121 @@
+"""`softdmp bench env`: env-steps/s of the MJX mazes against batch size, lidar only and lidar +
+camera, with compile time and memory per env; and how often a random walk finds the goal.
+
+Each timing runs `steps` control steps of random actions inside one jitted `lax.scan` over a
+`vmap`ped batch (auto-resets included) and takes the best of two runs after compilation.
+The paper's simulator is real-time Gazebo: about 5 control steps per second per robot.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from softdmp_jax import results
+from softdmp_jax.envs.maze_env import make_env
+
+GAZEBO_STEPS_PER_S = 5.0  # one robot, real time, 0.2 s per control step
+
+
+def _tree_bytes(tree) -> int:
+  return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
+
+
+def measure(env, batch: int, steps: int, seed: int = 0) -> dict:
+  """Env-steps/s of `batch` robots for `steps` control steps under random actions."""
+  reset = jax.jit(jax.vmap(env.reset))
+
+  def run(state, key):
+    def body(carry, k):
+      s = carry
+      a = jax.random.randint(k, (batch,), 0, env.num_actions)
+      s = jax.vmap(env.step)(s, a)
+      return s, (s.done, s.truncated)
+    state, ends = jax.lax.scan(body, state, jax.random.split(key, steps))
+    return state, ends
+
+  state = reset(jax.random.split(jax.random.key(seed), batch))
+  t = time.perf_counter()
+  compiled = jax.jit(run).lower(state, jax.random.key(1)).compile()
+  compile_s = time.perf_counter() - t
+  best = float("inf")
+  for i in range(2):
+    t = time.perf_counter()
+    out = compiled(state, jax.random.key(2 + i))
+    jax.block_until_ready(out)
+    best = min(best, time.perf_counter() - t)
+  mem = compiled.memory_analysis()
+  temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
+  state_bytes = _tree_bytes(state)
+  return {"batch": batch, "steps": steps, "compile_s": compile_s, "run_s": best,
+          "env_steps_per_s": batch * steps / best, "state_bytes_per_env": state_bytes / batch,
+          "temp_bytes_per_env": (temp / batch) if temp else None,
+          "vs_gazebo_per_robot": batch * steps / best / GAZEBO_STEPS_PER_S}
+
+
+def random_walk_success(maze: str, batch: int, caps=(500, 1000, 2000), seed: int = 0) -> dict:
+  """Fraction of uniformly random episodes that reach the goal within each step cap (one run
+  with the largest cap, recording when each first episode ends at the goal)."""
+  horizon = max(caps)
+  env = make_env(maze, image_size=None, obs_keys=("lidar",), max_episode_steps=horizon)
+
+  def run(key):
+    k0, k1 = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(k0, batch))
+
+    def body(carry, k):
+      s, t, first_goal = carry
+      s = jax.vmap(env.step)(s, jax.random.randint(k, (batch,), 0, env.num_actions))
+      first_goal = jnp.where((first_goal < 0) & s.done, t + 1, first_goal)
+      return (s, t + 1, first_goal), None
+
+    init = (state, jnp.asarray(0), jnp.full(batch, -1))
+    (_, _, first_goal), _ = jax.lax.scan(body, init, jax.random.split(k1, horizon))
+    return first_goal
+
+  first = np.asarray(jax.jit(run)(jax.random.key(seed)))
+  return {"maze": maze, "episodes": batch,
+          "success_within": {str(c): float(np.mean((first > 0) & (first <= c))) for c in caps}}
+
+
+def main(args) -> int:
+  quick = args.quick
+  started = dt.datetime.now(dt.timezone.utc)
+  info = results.device_info()
+  print(f"bench env on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}")
+  on_cpu = info["platform"] == "cpu"
+  batches = args.batches or ([1, 64] if quick else ([1, 16, 256, 1024] if on_cpu else
+                                                     [1, 256, 4096, 16384, 32768]))
+  steps = args.steps or (20 if quick else 100)
+  rows = []
+  for sensors_name, opts in (("lidar", dict(image_size=None, obs_keys=("lidar",))),
+                             ("lidar+camera32", dict(image_size=(32, 32),
+                                                     obs_keys=("lidar", "image")))):
+    env = make_env(args.maze, **opts)
+    for b in batches:
+      r = measure(env, b, steps)
+      r["sensors"] = sensors_name
+      rows.append(r)
+      print(f"  {sensors_name:15s} batch {b:6d}: {r['env_steps_per_s']:12.0f} env-steps/s "
+            f"(compile {r['compile_s']:.1f} s, state {r['state_bytes_per_env'] / 1e3:.1f} kB/env)")
+  report = {"date": f"{started:%Y-%m-%d}", "device": info, "maze": args.maze, "rows": rows}
+  if args.random_walk:
+    caps = (50, 100) if quick else (500, 1000, 2000)
+    report["random_walk"] = [random_walk_success(m, 16 if quick else args.walkers, caps)
+                             for m in ("umaze", "tmaze", "three_room")]
+    for r in report["random_walk"]:
+      rates = ", ".join(f"{100 * v:.1f}% within {k}" for k, v in r["success_within"].items())
+      print(f"  random walk {r['maze']:10s} ({r['episodes']} episodes): {rates} steps")
+  print("\n| sensors | batch | env-steps/s | x Gazebo (5 steps/s/robot) | compile (s) |")
+  print("|---|---|---|---|---|")
+  for r in rows:
+    print(f"| {r['sensors']} | {r['batch']} | {r['env_steps_per_s']:.0f} | "
+          f"{r['vs_gazebo_per_robot']:.0f}x | {r['compile_s']:.1f} |")
+  if args.out:
+    results.save_json(pathlib.Path(args.out), report)
+    print(f"wrote {args.out}")
+  return 0

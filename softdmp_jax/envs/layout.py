@@ -27,6 +27,10 @@ ROBOT = dict(
     lidar_pos=(-0.064, 0.0, 0.121), camera_pos=(0.076, 0.0, 0.093),
     max_linear=0.26, max_angular=1.82)
 GOAL_RADIUS = 0.1    # the red goal post (a cylinder)
+# Chassis-wall sliding friction (MuJoCo takes the larger of the two geoms'). With rubber-like
+# 1.0 a robot pressed against a wall cannot slide or even turn away (a random walk spent 96% of
+# its steps in contact); a bumper that slides (0.05) spends 61% and explores the maze.
+WALL_FRICTION = 0.05
 GOAL_HEIGHT = 0.5
 
 COLORS = {"floor": (0.78, 0.78, 0.74), "wall": (0.55, 0.60, 0.72), "goal": (0.85, 0.10, 0.10),
@@ -167,7 +171,8 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02) -> str:
 
   The robot is a planar base (slide x, slide y, hinge yaw) driven by velocity actuators; its
   collision geometry is one sphere, which collides with the wall boxes only (the floor and
-  the goal post do not collide, so the base glides and the goal can be reached).
+  the goal post do not collide, so the base glides and the goal can be reached), with low
+  sliding friction against them (WALL_FRICTION).
   """
   r = ROBOT
   x0, x1, y0, y1 = layout.extent
@@ -176,7 +181,7 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02) -> str:
   walls = "\n".join(
       f'    <geom name="wall{i}" type="box" pos="{b[0]:.6g} {b[1]:.6g} {layout.wall_height / 2:.6g}" '
       f'size="{b[2]:.6g} {b[3]:.6g} {layout.wall_height / 2:.6g}" material="wall" '
-      f'contype="1" conaffinity="2" group="1"/>'
+      f'contype="1" conaffinity="2" friction="{WALL_FRICTION} 0.005 0.0001" group="1"/>'
       for i, b in enumerate(layout.boxes))
   zc = r["ground_clearance"] + r["height"] / 2
   inertia_z = r["mass"] * (r["length"] ** 2 + r["width"] ** 2) / 12
@@ -202,7 +207,7 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02) -> str:
       <joint name="y" type="slide" axis="0 1 0" damping="0"/>
       <joint name="yaw" type="hinge" axis="0 0 1" damping="0"/>
       <inertial pos="0 0 {zc:.4g}" mass="{r['mass']}" diaginertia="{inertia_z:.4g} {inertia_z:.4g} {inertia_z:.4g}"/>
-      <geom name="chassis" type="sphere" pos="0 0 {zc:.4g}" size="{r['collision_radius']}" material="robot" contype="2" conaffinity="1" group="3"/>
+      <geom name="chassis" type="sphere" pos="0 0 {zc:.4g}" size="{r['collision_radius']}" material="robot" contype="2" conaffinity="1" friction="{WALL_FRICTION} 0.005 0.0001" group="3"/>
       <site name="lidar" pos="{lx} {ly} {lz + r['ground_clearance']:.4g}" size="0.02"/>
       <site name="camera" pos="{camx} {camy} {camz + r['ground_clearance']:.4g}" size="0.01"/>
     </body>

@@ -56,7 +56,7 @@ class MazeOptions:
   goal_reach: float = 0.35
   goal_reward: float = 5.0
   collision_reward: float = -0.5
-  max_episode_steps: int = 500
+  max_episode_steps: int = 1000
   start_noise_xy: float = 0.2
   start_noise_heading: float = 0.3
   obs_keys: tuple = ("lidar", "image")

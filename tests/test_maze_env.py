@@ -204,7 +204,7 @@ def test_scripted_path_reaches_goal(env, reset, step):
   assert int(state.info["episode_metrics"]["episode_length"]) > 200
   assert bool(state.info["episode_metrics"]["success"])
   # auto-reset: back at the start, counters zeroed
-  assert int(state.metrics["episode_length"]) == 0 and int(state.info["steps"]) == 0
+  assert int(state.metrics["episode_length"]) == 0 and int(state.metrics["collisions"]) == 0
   np.testing.assert_allclose(np.asarray(state.data.qpos[:2]), env.layout.start, atol=1e-5)
 
 

@@ -1,5 +1,4 @@
 """The notebooks execute top to bottom (small settings), so they never rot."""
-import os
 import pathlib
 
 import nbformat

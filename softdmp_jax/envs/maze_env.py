@@ -10,8 +10,6 @@ a `lax.scan` make one control period. Rewards (NOTES.md): +5 on reaching the goa
 from __future__ import annotations
 
 import dataclasses
-import functools
-import math
 
 import flax.struct
 import jax
@@ -95,8 +93,8 @@ class MazeOptions:
 class State:
   """data: the mjx.Data; obs: dict of observations; reward, done (reached the goal: absorbing),
   truncated (hit max_episode_steps) of the last step; metrics: the current episode so far
-  (episode_length, collisions, success; zeros after an auto-reset); info: steps, collision
-  (this step touched a wall), key, episode_metrics (the episode the last step belonged to,
+  (episode_length, collisions, success; zeros after an auto-reset); info: collision (this
+  step touched a wall), key, episode_metrics (the episode the last step belonged to,
   so its final values on the step that ends it), final_obs (if enabled)."""
 
   data: mjx.Data
@@ -218,8 +216,7 @@ class MazeEnv:
     data = self._start_data(k_start)
     obs = self.observe(data, k_obs)
     false = jnp.asarray(False)
-    info = {"steps": jnp.asarray(0, jnp.int32), "collision": false, "key": k_next,
-            "episode_metrics": _zero_metrics()}
+    info = {"collision": false, "key": k_next, "episode_metrics": _zero_metrics()}
     if self.options.final_obs:
       info["final_obs"] = obs
     return State(data=data, obs=obs, reward=jnp.asarray(0.0, jnp.float32), done=false,
@@ -235,7 +232,7 @@ class MazeEnv:
     reached_data, touched = self.physics(state.data, action)
     reached = self.goal_distance(reached_data.qpos) < o.goal_reach
     reward = jnp.where(reached, o.goal_reward, jnp.where(touched, o.collision_reward, 0.0))
-    steps = state.info["steps"] + 1
+    steps = state.metrics["episode_length"] + 1
     truncated = (steps >= o.max_episode_steps) & ~reached
     ended = reached | truncated
     metrics = {"episode_length": steps,
@@ -244,7 +241,7 @@ class MazeEnv:
     fresh = self._start_data(k_reset)
     data = jax.tree.map(lambda a, b: jnp.where(ended, a, b), fresh, reached_data)
     obs = self.observe(data, k_obs)
-    info = {"steps": jnp.where(ended, 0, steps), "collision": touched, "key": key}
+    info = {"collision": touched, "key": key}
     if o.final_obs:
       info["final_obs"] = self.observe(reached_data, k_obs)
     new_metrics = jax.tree.map(lambda m, z: jnp.where(ended, z, m), metrics,

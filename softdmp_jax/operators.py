@@ -70,14 +70,14 @@ def _mellowmax_jvp(axis, primals, tangents):
   q, e = primals
   dq, de = tangents
   out = _mellowmax_value(q, e, axis)
-  pi = soft_policy(q, jnp.squeeze(e, axis) if e.ndim else e, axis)
+  es = jnp.squeeze(e, axis) if e.ndim else e
+  pi = soft_policy(q, es, axis)
   d_dq = jnp.sum(pi * dq, axis=axis)
   # d MM / d eta = (E_pi[q] - MM) / eta, continued through eta = 0 by its series.
   q_mean = jnp.mean(q, axis=axis, keepdims=True)
   centred = q - q_mean
   var = jnp.mean(centred ** 2, axis=axis)
   k3 = jnp.mean(centred ** 3, axis=axis)
-  es = jnp.squeeze(e, axis) if e.ndim else e
   spread = jnp.max(q, axis=axis) - jnp.min(q, axis=axis)
   near_zero = jnp.abs(es) * spread < _SERIES_BELOW
   finite = ~jnp.isinf(es)

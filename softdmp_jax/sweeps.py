@@ -96,19 +96,21 @@ def _run_qvi(cfg, mdp, out_dir, progress, log):
 # ---------------------------------------------------------- tabular learning (Fig 3)
 
 def _hparams(method, runs, seeds, learning):
-  """Stack the group's (run x seed) hyperparameters into one batch."""
-  rep = lambda key, default: np.repeat([r[key] if r.get(key) is not None else default
-                                        for r in runs], seeds).astype(np.float32)
-  alpha = rep("alpha", learning["alpha"])
-  gamma = rep("gamma", learning["gamma"])
+  """Stack the group's (run x seed) hyperparameters into one batch. Each value comes from the
+  first of `keys` a run sets, else `default`."""
+  def rep(*keys, default=None):
+    first = lambda r: next((r[k] for k in keys if r.get(k) is not None), default)
+    return np.repeat([first(r) for r in runs], seeds).astype(np.float32)
+
+  alpha = rep("alpha", default=learning["alpha"])
+  gamma = rep("gamma", default=learning["gamma"])
   eps = np.full(len(runs) * seeds, learning["epsilon"], np.float32)
   if method == "sql":
-    return TabularHParams.sql(rep("eta", None), alpha, gamma, eps)
-  return TabularHParams.maxpain(rep("eta_plus", None), rep("eta_minus", None), alpha,
-                                np.where(np.isnan(rep("alpha_minus", np.nan)), alpha,
-                                         rep("alpha_minus", np.nan)),
-                                gamma, np.where(np.isnan(rep("gamma_minus", np.nan)), gamma,
-                                                rep("gamma_minus", np.nan)), eps)
+    return TabularHParams.sql(rep("eta"), alpha, gamma, eps)
+  return TabularHParams.maxpain(
+      rep("eta_plus"), rep("eta_minus"), alpha,
+      rep("alpha_minus", "alpha", default=learning["alpha"]), gamma,
+      rep("gamma_minus", "gamma", default=learning["gamma"]), eps)
 
 
 def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
@@ -152,8 +154,7 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
     dt_group = time.perf_counter() - t
     t_learn += dt_group
     steps_done += n * tcfg.num_chunks * tcfg.chunk_steps
-    _save_group(out_dir / "groups" / f"{method}.npz", state, n, runs, seeds)
-    rec = jax.device_get(state.records)
+    rec = _save_group(out_dir / "groups" / f"{method}.npz", state, n, runs, seeds)
     for k, (i, run) in enumerate(members):
       sl = slice(k * seeds, (k + 1) * seeds)
       per_run[i] = {"length": rec.length[sl], "ret": rec.ret[sl], "success": rec.success[sl],
@@ -196,8 +197,10 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
 
 
 def _save_group(path, state, n, runs, seeds):
+  """Write one compiled group's results; returns its episode records on the host."""
   rec = jax.device_get(state.records)
   cut = lambda x: np.asarray(x)[:n]
   results.save_npz(path, labels=np.asarray([r["label"] for r in runs]), seeds=seeds,
                    steps=cut(state.steps), q=cut(state.q), length=cut(rec.length),
                    ret=cut(rec.ret), success=cut(rec.success), count=cut(rec.count))
+  return rec

@@ -5,6 +5,7 @@
   softdmp bench tabular [--quick]
   softdmp render umaze [--rollout 500]
   softdmp bench env [--quick]
+  softdmp bench agents [--quick] [--agents 85]
 """
 from __future__ import annotations
 
@@ -28,14 +29,15 @@ def _cmd_list(args) -> int:
 
 def _cmd_sweep(args) -> int:
   from softdmp_jax.config import ConfigError, load_config
+  from softdmp_jax.envs.layout import LayoutError
   from softdmp_jax.tabular.mdp import MazeFormatError
 
   try:
     cfg = load_config(args.config, args.set or [])
-    from softdmp_jax.sweeps import build_mdp
+    from softdmp_jax.sweeps import check_inputs
 
-    build_mdp(cfg["mdp"])  # a bad maze fails here, before anything compiles
-  except (ConfigError, MazeFormatError, FileNotFoundError) as err:
+    check_inputs(cfg)  # a bad maze fails here, before anything compiles
+  except (ConfigError, MazeFormatError, LayoutError, FileNotFoundError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   if args.dry_run:
@@ -55,6 +57,10 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+  if args.target == "agents":
+    from softdmp_jax.deep import bench as agent_bench
+
+    return agent_bench.main(args)
   if args.target == "env":
     from softdmp_jax.envs import bench as env_bench
 
@@ -110,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
   sp.set_defaults(fn=_cmd_render)
 
   sp = sub.add_parser("bench", help="benchmarks (numbers for docs/performance.md)")
-  sp.add_argument("target", choices=["tabular", "env"])
+  sp.add_argument("target", choices=["tabular", "env", "agents"])
   sp.add_argument("--quick", action="store_true", help="small sizes (a smoke run)")
   sp.add_argument("--out", default=None, help="write the results as JSON here")
   sp.add_argument("--qvi-etas", type=int, default=None, help="etas of the QVI benchmark")
@@ -122,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--random-walk", action="store_true",
                   help="env: also measure how often a random walk finds the goal")
   sp.add_argument("--walkers", type=int, default=256, help="env: random-walk episodes per maze")
+  sp.add_argument("--agents", type=int, default=None, help="agents: batch of agents")
+  sp.add_argument("--grid-steps", type=int, default=100_000,
+                  help="agents: steps per agent of the full-grid estimate")
   sp.set_defaults(fn=_cmd_bench)
   return p
 

@@ -90,17 +90,63 @@ SCHEMAS: dict[str, dict[str, dict[str, Key]]] = {
     },
 }
 
-# Each [[run]] of a tabular_learning config: one labelled configuration.
+_POS_INT = lambda x: None if x >= 1 else "must be >= 1"  # noqa: E731
+_NONNEG = lambda x: None if x >= 0 else "must be >= 0"  # noqa: E731
+
+SCHEMAS["maze_learning"] = {
+    "experiment": {
+        "kind": Key("str", "maze_learning", _one_of("maze_learning")),
+        "name": Key("str", None),
+        "description": Key("str", ""),
+    },
+    "env": {
+        "maze": Key("str", "umaze", None, "a name in mazes/ or a layout file"),
+        "n_beams": Key("int", 24, lambda x: None if 1 <= x <= 360 else "must lie in [1, 360]"),
+        "image_height": Key("int", 32, _NONNEG, "camera rows; 0 for no camera"),
+        "image_width": Key("int", 32, _NONNEG, "camera columns; 0 for no camera"),
+        "lidar_noise": Key("float", 0.0, _NONNEG, "Gaussian sigma (m)"),
+        "max_episode_steps": Key("int", 1000, _POS_INT, "truncation (control steps)"),
+        "start_noise_xy": Key("float", 0.2, _NONNEG, "half-width (m) of the start box"),
+        "start_noise_heading": Key("float", 0.3, _NONNEG, "heading noise (rad)"),
+    },
+    "learning": {
+        "seeds": Key("int", 5, _positive, "independent agents per configuration"),
+        "seed": Key("int", 0, None, "base PRNG seed"),
+        "n_steps": Key("int", 100_000, _positive, "control steps per agent"),
+        "chunk_steps": Key("int", 1_000, _positive, "steps per compiled chunk (progress unit)"),
+        "buffer_size": Key("int", 10_000, _positive, "capacity of each replay buffer"),
+        "batch_size": Key("int", 32, _positive, "minibatch per module and update"),
+        "min_replay": Key("int", 1_000, _positive, "a module learns once its buffer holds this"),
+        "train_every": Key("int", 1, _positive, "control steps per update"),
+        "target_every": Key("int", 3_000, _positive, "control steps between target copies"),
+        "explore_steps": Key("int", 20_000, _positive, "linear epsilon decay from 1"),
+        "epsilon": Key("float", 0.05, _prob, "final exploration probability"),
+        "optimizer": Key("str", "sgd", _one_of("sgd", "adam", "rmsprop")),
+        "max_grad_norm": Key("float", 10.0, _positive),
+        "huber_delta": Key("float", 1.0, _positive),
+        "max_episodes": Key("int", 1_000, _positive, "episodes recorded per agent"),
+        "hidden": Key("int", 256, _positive, "width of the fused dense layer"),
+        "alpha": Key("float", 0.025, _positive, "learning rate of SQL/DQN and of Q+"),
+        "alpha_minus": Key("float", 0.001, _positive, "learning rate of Q-"),
+        "gamma": Key("float", 0.9, _gamma, "discount of SQL/DQN"),
+        "gamma_plus": Key("float", 0.99, _gamma, "discount of Q+"),
+        "gamma_minus": Key("float", 0.9, _gamma, "discount of Q-"),
+        "smooth": Key("int", 10, _positive, "moving-average window of the plots"),
+    },
+}
+
+# Each [[run]] of a learning config: one labelled configuration. dqn and dmp are sql and
+# softdmp_one with their etas fixed at +inf and (+inf, -inf).
 RUN_SCHEMA = {
     "label": Key("str", None),
-    "method": Key("str", "sql", _one_of("sql", "softdmp_one", "softdmp_sep")),
+    "method": Key("str", "sql", _one_of("dqn", "sql", "dmp", "softdmp_one", "softdmp_sep")),
     "eta": Key("eta", None, None, "sql: the eta"),
     "eta_plus": Key("eta", None, None, "MaxPain: eta+ (>= 0)"),
     "eta_minus": Key("eta", None, None, "MaxPain: eta- (<= 0)"),
-    "alpha": Key("float", None, _positive, "overrides learning.alpha"),
-    "alpha_minus": Key("float", None, _positive, "MaxPain: alpha- (default alpha)"),
-    "gamma": Key("float", None, _gamma, "overrides learning.gamma"),
-    "gamma_minus": Key("float", None, _gamma, "MaxPain: gamma- (default gamma)"),
+    "alpha": Key("float", None, _positive, "overrides learning.alpha (MaxPain: alpha+)"),
+    "alpha_minus": Key("float", None, _positive, "MaxPain: overrides alpha-"),
+    "gamma": Key("float", None, _gamma, "overrides the discount (MaxPain: gamma+)"),
+    "gamma_minus": Key("float", None, _gamma, "MaxPain: overrides gamma-"),
 }
 
 
@@ -189,7 +235,8 @@ def validate(raw: dict, where: str = "config") -> dict:
   if kind not in SCHEMAS:
     raise ConfigError(f"{where}: experiment.kind must be one of {sorted(SCHEMAS)} (got {kind!r})")
   schema = SCHEMAS[kind]
-  sections = set(schema) | ({"run"} if kind == "tabular_learning" else set())
+  learns = kind in ("tabular_learning", "maze_learning")
+  sections = set(schema) | ({"run"} if learns else set())
   unknown = sorted(set(raw) - sections)
   if unknown:
     raise ConfigError(f"{where}: unknown section '{unknown[0]}' (known sections: "
@@ -204,7 +251,12 @@ def validate(raw: dict, where: str = "config") -> dict:
     out["experiment"]["name"] = pathlib.Path(where).stem
   if kind == "qvi" and out["qvi"]["eta"] is None:
     raise ConfigError(f"{where}: qvi.eta is required (a list of entropy parameters)")
-  if kind == "tabular_learning":
+  if kind == "maze_learning":
+    env = out["env"]
+    if (env["image_height"] == 0) != (env["image_width"] == 0):
+      raise ConfigError(f"{where}: env.image_height and env.image_width are both 0 (no "
+                        f"camera) or both > 0 (got {env['image_height']}, {env['image_width']})")
+  if learns:
     out["run"] = _check_runs(where, raw.get("run"))
     learning = out["learning"]
     if learning["n_steps"] % learning["chunk_steps"]:
@@ -222,10 +274,21 @@ def _check_runs(where: str, runs) -> list[dict]:
     if not isinstance(run, dict):
       raise ConfigError(f"{where}: {name} must be a table")
     run = _check_table(where, name, run, RUN_SCHEMA)
-    if run["method"] == "sql":
+    if run["method"] in ("dqn", "dmp"):
+      if any(run[k] is not None for k in ("eta", "eta_plus", "eta_minus")):
+        raise ConfigError(f"{where}: {name}: method {run['method']!r} fixes its etas "
+                          "(dqn: +inf, dmp: (+inf, -inf)); give none")
+      run["program"] = "sql" if run["method"] == "dqn" else "softdmp_one"
+      if run["method"] == "dqn":
+        run["eta"] = math.inf
+      else:
+        run["eta_plus"], run["eta_minus"] = math.inf, -math.inf
+    elif run["method"] == "sql":
+      run["program"] = "sql"
       if run["eta"] is None or run["eta_plus"] is not None or run["eta_minus"] is not None:
         raise ConfigError(f"{where}: {name}: method 'sql' takes eta (and not eta_plus/eta_minus)")
     else:
+      run["program"] = run["method"]
       if run["eta_plus"] is None or run["eta_minus"] is None or run["eta"] is not None:
         raise ConfigError(f"{where}: {name}: method {run['method']!r} takes eta_plus and "
                           "eta_minus (and not eta)")
@@ -233,8 +296,9 @@ def _check_runs(where: str, runs) -> list[dict]:
         raise ConfigError(f"{where}: {name}: the paper's MaxPain modules need eta_plus >= 0 "
                           f"and eta_minus <= 0 (got {run['eta_plus']}, {run['eta_minus']})")
     if not run["label"]:
-      run["label"] = (f"{run['method']} eta={run['eta']}" if run["method"] == "sql" else
-                      f"{run['method']} eta=({run['eta_plus']}, {run['eta_minus']})")
+      run["label"] = (run["method"].upper() if run["method"] in ("dqn", "dmp") else
+                      f"{run['method']} eta={run['eta']:g}" if run["method"] == "sql" else
+                      f"{run['method']} eta=({run['eta_plus']:g}, {run['eta_minus']:g})")
     out.append(run)
   labels = [r["label"] for r in out]
   dup = sorted({x for x in labels if labels.count(x) > 1})

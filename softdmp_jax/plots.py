@@ -156,3 +156,34 @@ def learning_curves(curves: dict[str, dict[str, np.ndarray]], window: int, title
   fig.suptitle(title, fontsize=10)
   fig.tight_layout()
   return fig
+
+
+def method_scatter(rows: list[dict], best: list[dict], title: str):
+  """Fig 7 (scatter): average step length against average collisions per episode. Every
+  configuration as a small point labelled by its eta; the best eta of each method large,
+  with ±1 seed std error bars."""
+  fig, ax = plt.subplots(figsize=(6.4, 4.8))
+  colors = {}
+  for r in best:
+    (h,) = ax.plot([], [])
+    colors[r["method"]] = h.get_color()
+  for r in rows:
+    c = colors.get(r["method"], "0.5")
+    ax.scatter(r["step_length_mean"], r["collisions_mean"], s=14, color=c, alpha=0.45)
+    if r["method"] not in ("dqn", "dmp"):
+      ax.annotate(r["eta"], (r["step_length_mean"], r["collisions_mean"]), fontsize=5,
+                  color=c, alpha=0.8, xytext=(2, 2), textcoords="offset points")
+  for r in best:
+    name = {"dqn": "DQN", "dmp": "DMP", "sql": "SQL", "softdmp_one": "softDMP-one",
+            "softdmp_sep": "softDMP-sep"}[r["method"]]
+    label = name if r["method"] in ("dqn", "dmp") else f"{name} η={r['eta']}"
+    ax.errorbar(r["step_length_mean"], r["collisions_mean"], xerr=r["step_length_seed_std"],
+                yerr=r["collisions_seed_std"], fmt="o", ms=8, capsize=3,
+                color=colors[r["method"]], label=label)
+  ax.set_xlabel("average step length per episode")
+  ax.set_ylabel("average collisions per episode")
+  ax.grid(alpha=0.3)
+  ax.legend(fontsize=7)
+  ax.set_title(title, fontsize=9)
+  fig.tight_layout()
+  return fig

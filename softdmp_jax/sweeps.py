@@ -27,17 +27,30 @@ def build_mdp(cfg: dict) -> TabularMDP:
   return grid_maze(cfg["maze"], bump_reward=cfg["bump_reward"], goal_reward=cfg["goal_reward"])
 
 
+def check_inputs(cfg: dict):
+  """Load what a config names (the MDP, or the maze layout) so that a bad file fails with
+  its own message before anything compiles. Returns the MDP or the MazeLayout."""
+  if cfg["experiment"]["kind"] == "maze_learning":
+    from softdmp_jax.envs.layout import load_layout
+
+    return load_layout(cfg["env"]["maze"])
+  return build_mdp(cfg["mdp"])
+
+
 def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: bool = True,
               log=print) -> pathlib.Path:
   """Run a resolved config; returns the results folder results/NAME/."""
   out_dir = pathlib.Path(out_root) / cfg["experiment"]["name"]
-  mdp = build_mdp(cfg["mdp"])
+  task = check_inputs(cfg)
   started = dt.datetime.now(dt.timezone.utc)
   t0 = time.perf_counter()
   results.save_json(out_dir / "config.json", cfg)
   kind = cfg["experiment"]["kind"]
-  runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[kind]
-  extra = runner(cfg, mdp, out_dir, progress, log)
+  if kind == "maze_learning":
+    from softdmp_jax.deep.sweep import run_maze_learning as runner
+  else:
+    runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[kind]
+  extra = runner(cfg, task, out_dir, progress, log)
   results.save_json(out_dir / "manifest.json",
                     results.manifest(started, time.perf_counter() - t0, extra))
   return out_dir
@@ -118,7 +131,7 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
   seeds = learning["seeds"]
   groups = defaultdict(list)
   for i, run in enumerate(cfg["run"]):
-    groups[run["method"]].append((i, run))
+    groups[run["program"]].append((i, run))
   n_dev = batch_mesh().size
   log(f"tabular learning on {mdp.name}: {len(cfg['run'])} configurations x {seeds} seeds, "
       f"{learning['n_steps']} steps each, {len(groups)} compiled program(s), {n_dev} device(s)")
@@ -171,7 +184,7 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
     lengths, rets, succ = d["length"][:, :common], d["ret"][:, :common], d["success"][:, :common]
     curves[run["label"]] = {"step length": lengths, "reward": rets}
     tail = slice(common - max(1, common // 4), common)
-    etas = (plots.eta_label(run["eta"]) if run["method"] == "sql" else
+    etas = (plots.eta_label(run["eta"]) if run["program"] == "sql" else
             f"({plots.eta_label(run['eta_plus'])}, {plots.eta_label(run['eta_minus'])})")
     rows.append({
         "label": run["label"], "method": run["method"], "eta": etas, "seeds": seeds,

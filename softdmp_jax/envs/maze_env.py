@@ -198,22 +198,21 @@ class MazeEnv:
     data, touched = jax.lax.scan(substep, data, None, length=self.options.substeps)
     return data, jnp.any(touched)
 
-  def _start_data(self, key):
+  def _start_qpos(self, key):
     o = self.options
     k_xy, k_h = jax.random.split(key)
     xy = jnp.asarray(self.layout.start) + jax.random.uniform(
         k_xy, (2,), minval=-o.start_noise_xy, maxval=o.start_noise_xy)
     heading = self.layout.start_heading + jax.random.uniform(
         k_h, (), minval=-o.start_noise_heading, maxval=o.start_noise_heading)
-    data = mjx.make_data(self.mjx_model)
-    data = data.replace(qpos=jnp.stack([xy[0], xy[1], heading]).astype(data.qpos.dtype))
-    return mjx.forward(self.mjx_model, data)
+    return jnp.stack([xy[0], xy[1], heading]).astype(jnp.float32)
 
   # ----------------------------------------------------------------- API
 
   def reset(self, key) -> State:
     k_start, k_obs, k_next = jax.random.split(key, 3)
-    data = self._start_data(k_start)
+    data = mjx.make_data(self.mjx_model)
+    data = mjx.forward(self.mjx_model, data.replace(qpos=self._start_qpos(k_start)))
     obs = self.observe(data, k_obs)
     false = jnp.asarray(False)
     info = {"collision": false, "key": k_next, "episode_metrics": _zero_metrics()}
@@ -238,8 +237,15 @@ class MazeEnv:
     metrics = {"episode_length": steps,
                "collisions": state.metrics["collisions"] + touched.astype(jnp.int32),
                "success": reached}
-    fresh = self._start_data(k_reset)
-    data = jax.tree.map(lambda a, b: jnp.where(ended, a, b), fresh, reached_data)
+    # The auto-reset only puts the robot back: a new start pose, zero velocity and time.
+    # Derived quantities (xpos, contacts, ...) stay those of the reached state until the next
+    # mjx.step, which recomputes them from qpos before integrating; a fresh make_data + forward
+    # per step cost more than the physics itself.
+    data = reached_data.replace(
+        qpos=jnp.where(ended, self._start_qpos(k_reset), reached_data.qpos),
+        qvel=jnp.where(ended, 0.0, reached_data.qvel),
+        qacc_warmstart=jnp.where(ended, 0.0, reached_data.qacc_warmstart),
+        time=jnp.where(ended, 0.0, reached_data.time))
     obs = self.observe(data, k_obs)
     info = {"collision": touched, "key": key}
     if o.final_obs:

@@ -34,37 +34,13 @@ import jax
 import jax.numpy as jnp
 
 from softdmp_jax import operators as ops
+from softdmp_jax.policies import HParams, behaviour_probs, module_update_mask, sample_action
+
+TabularHParams = HParams  # the name the tabular code and its users know
 from softdmp_jax.random import counter_uniforms
 from softdmp_jax.tabular.mdp import TabularMDP
 
 METHODS = ("sql", "softdmp_one", "softdmp_sep")
-
-
-@flax.struct.dataclass
-class TabularHParams:
-  """Per-agent hyperparameters; module axis M last (M = 1 for SQL; [plus, minus] for MaxPain).
-
-  eta, alpha, gamma: [M]. epsilon: exploration probability (scalar).
-  """
-
-  eta: jax.Array
-  alpha: jax.Array
-  gamma: jax.Array
-  epsilon: jax.Array
-
-  @classmethod
-  def sql(cls, eta, alpha=0.1, gamma=0.9, epsilon=0.1) -> "TabularHParams":
-    args = jnp.broadcast_arrays(*(jnp.asarray(x, jnp.float32) for x in (eta, alpha, gamma, epsilon)))
-    eta, alpha, gamma, epsilon = args
-    return cls(eta=eta[..., None], alpha=alpha[..., None], gamma=gamma[..., None], epsilon=epsilon)
-
-  @classmethod
-  def maxpain(cls, eta_plus, eta_minus, alpha_plus=0.1, alpha_minus=0.1, gamma_plus=0.9,
-              gamma_minus=0.9, epsilon=0.1) -> "TabularHParams":
-    args = jnp.broadcast_arrays(*(jnp.asarray(x, jnp.float32) for x in (
-        eta_plus, eta_minus, alpha_plus, alpha_minus, gamma_plus, gamma_minus, epsilon)))
-    pair = lambda i: jnp.stack(args[i:i + 2], -1)
-    return cls(eta=pair(0), alpha=pair(2), gamma=pair(4), epsilon=args[6])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,44 +109,6 @@ class TabularTrainer(NamedTuple):
   init: Callable
   run: Callable
   train: Callable
-
-
-def behaviour_probs(method: str, q_s: jax.Array, hp: TabularHParams) -> jax.Array:
-  """The behaviour policy at the agents' states, before exploration.
-
-  q_s: [M, A, ...] (agents trailing); hp leaves [M, ...]. Returns [A, ...].
-  """
-  if method == "sql":
-    return ops.soft_policy(q_s[0], jnp.abs(hp.eta[0]), axis=0)
-  v_plus = ops.mellowmax(q_s[0], hp.eta[0], axis=0)
-  v_minus = ops.mellowmax(q_s[1], hp.eta[1], axis=0)
-  w = ops.hard_max_weight(v_plus, v_minus)
-  return ops.mix_policies(ops.soft_policy(q_s[0], hp.eta[0], axis=0),
-                          ops.flipped_policy(q_s[1], hp.eta[1], axis=0), w, axis=0)
-
-
-def sample_action(probs: jax.Array, epsilon, u_explore, u_policy) -> jax.Array:
-  """Epsilon-uniform exploration over `probs` [A, ...] by inverse CDF on two uniforms.
-
-  With probability epsilon the action is uniform; u_explore / epsilon is then uniform too.
-  """
-  n = probs.shape[0]
-  greedy = jnp.sum(jnp.cumsum(probs, axis=0) < u_policy * jnp.sum(probs, axis=0), axis=0)
-  explore = jnp.floor(u_explore / jnp.maximum(epsilon, 1e-30) * n)
-  a = jnp.where(u_explore < epsilon, explore, greedy)
-  return jnp.clip(a, 0, n - 1).astype(jnp.int32)
-
-
-def module_update_mask(method: str, q_s: jax.Array, a, hp: TabularHParams, u_disc):
-  """Which tables learn from this transition: [M, ...] in {0, 1}."""
-  ones = jnp.ones((q_s.shape[0],) + q_s.shape[2:], q_s.dtype)
-  if method != "softdmp_sep":
-    return ones
-  take = lambda logp: jnp.take_along_axis(logp, a[None], axis=0)[0]
-  d = ops.discriminator(take(ops.log_soft_policy(q_s[0], hp.eta[0], axis=0)),
-                        take(ops.log_soft_policy(q_s[1], hp.eta[1], axis=0)))
-  to_negative = (u_disc < d).astype(q_s.dtype)
-  return jnp.stack([1.0 - to_negative, to_negative])
 
 
 def chunk_uniforms(key, n_steps: int):

@@ -1,0 +1,62 @@
+"""Fixed-size circular replay buffers held in JAX state ([softDMP] Section IV.C).
+
+A `Replay` stacks K buffers of one agent on a leading axis (K = 1: one shared buffer;
+K = 2: the separate positive and negative buffers of softDMP-sep). Each transition is
+written to the buffers its mask selects; a buffer whose mask is off keeps its contents and
+pointer. Observations keep their dtypes (camera images stay uint8).
+"""
+from __future__ import annotations
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+
+@flax.struct.dataclass
+class Replay:
+  """data: transition pytree, leaves [K, capacity, ...]; ptr, size: [K] int32."""
+
+  data: dict
+  ptr: jax.Array
+  size: jax.Array
+
+  @property
+  def capacity(self) -> int:
+    return jax.tree.leaves(self.data)[0].shape[1]
+
+
+def init_replay(example: dict, capacity: int, num_buffers: int = 1) -> Replay:
+  """Empty buffers shaped after one example transition (a pytree of arrays)."""
+  if capacity < 1 or num_buffers < 1:
+    raise ValueError(f"need capacity >= 1 and num_buffers >= 1, got {capacity}, {num_buffers}")
+  data = jax.tree.map(
+      lambda x: jnp.zeros((num_buffers, capacity) + jnp.shape(x), jnp.asarray(x).dtype), example)
+  zeros = jnp.zeros(num_buffers, jnp.int32)
+  return Replay(data=data, ptr=zeros, size=zeros)
+
+
+def add(replay: Replay, transition: dict, mask: jax.Array) -> Replay:
+  """Write `transition` into every buffer k with mask[k] true. mask: [K] bool."""
+  cap = replay.capacity
+  ks = jnp.arange(mask.shape[0])
+  slot = jnp.where(mask, replay.ptr, cap)  # out of range: dropped
+
+  def put(buf, x):
+    return buf.at[ks, slot].set(jnp.broadcast_to(x, (mask.shape[0],) + x.shape), mode="drop")
+
+  data = jax.tree.map(put, replay.data, transition)
+  step = mask.astype(jnp.int32)
+  return Replay(data=data, ptr=(replay.ptr + step) % cap,
+                size=jnp.minimum(replay.size + step, cap))
+
+
+def sample(replay: Replay, buffer: int, key: jax.Array, batch_size: int) -> dict:
+  """`batch_size` transitions drawn uniformly with replacement from buffer `buffer` (static).
+  An empty buffer returns its zero slots; callers mask the update off until it is ready."""
+  idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(replay.size[buffer], 1))
+  return jax.tree.map(lambda x: x[buffer][idx], replay.data)
+
+
+def nbytes(replay: Replay) -> int:
+  """Bytes held by the buffers' contents."""
+  return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(replay.data)))

@@ -67,4 +67,14 @@ def sharded(fn: Callable, mesh: Mesh | None = None) -> Callable:
     out = mapped(*padded)
     return jax.tree.map(lambda x: x[:n], out)
 
+  run.mapped = mapped  # for ahead-of-time compilation (`compile_sharded`)
+  run.mesh = mesh
   return run
+
+
+def compile_sharded(run: Callable, *padded_examples) -> Callable:
+  """Compile a `sharded` function ahead of time for inputs shaped like `padded_examples`
+  (arrays or ShapeDtypeStructs whose leading size is already a multiple of the device
+  count). Returns the compiled executable; it takes and returns padded batches. Compiling
+  several programs this way in threads overlaps their XLA compilations."""
+  return run.mapped.lower(*padded_examples).compile()

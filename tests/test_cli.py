@@ -36,6 +36,26 @@ def test_learning_config_checks():
     load_config("no_such_sweep")
 
 
+def test_maze_learning_config_checks(tmp_path, capsys):
+  with pytest.raises(ConfigError, match="fixes its etas"):
+    load_config("smoke_maze", ["run=[{method='dqn', eta=1.0}]"])
+  with pytest.raises(ConfigError, match="unknown key 'env.camera'"):
+    load_config("smoke_maze", ["env.camera=true"])
+  with pytest.raises(ConfigError, match="both 0"):
+    load_config("smoke_maze", ["env.image_height=0"])
+  with pytest.raises(ConfigError, match="learning.gamma_minus: gamma must lie"):
+    load_config("umaze", ["learning.gamma_minus=1.0"])
+  with pytest.raises(ConfigError, match="NaN"):
+    load_config("tmaze", ["run=[{method='sql', eta=nan}]"])
+  cfg = load_config("umaze")
+  assert [r["method"] for r in cfg["run"]].count("softdmp_sep") == 5 and len(cfg["run"]) == 17
+  code = cli.main(["sweep", "smoke_maze", "--set", "env.maze='no_such_maze'", "--out",
+                   str(tmp_path)])
+  err = capsys.readouterr().err
+  assert code == 2 and "no_such_maze" in err and err.count("\n") == 1
+  assert not (tmp_path / "smoke_maze").exists()
+
+
 def test_cli_rejects_malformed_maze_before_running(tmp_path, capsys):
   bad = tmp_path / "bad.txt"
   bad.write_text("S..\n.#\n..G\n")
@@ -49,7 +69,8 @@ def test_cli_rejects_malformed_maze_before_running(tmp_path, capsys):
 def test_list_shows_shipped_sweeps(capsys):
   assert cli.main(["list"]) == 0
   out = capsys.readouterr().out
-  for name in ("chain_eta", "gridworld_qvi", "gridworld_qlearning"):
+  for name in ("chain_eta", "gridworld_qvi", "gridworld_qlearning", "smoke_maze", "umaze",
+               "tmaze", "three_room"):
     assert name in out
   assert "invalid" not in out
 

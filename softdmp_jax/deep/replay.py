@@ -14,11 +14,13 @@ import jax.numpy as jnp
 
 @flax.struct.dataclass
 class Replay:
-  """data: transition pytree, leaves [K, capacity, ...]; ptr, size: [K] int32."""
+  """data: transition pytree, leaves [K, capacity, ...]; ptr, size, added: [K] int32
+  (added counts every write, including those that overwrote older transitions)."""
 
   data: dict
   ptr: jax.Array
   size: jax.Array
+  added: jax.Array
 
   @property
   def capacity(self) -> int:
@@ -32,7 +34,7 @@ def init_replay(example: dict, capacity: int, num_buffers: int = 1) -> Replay:
   data = jax.tree.map(
       lambda x: jnp.zeros((num_buffers, capacity) + jnp.shape(x), jnp.asarray(x).dtype), example)
   zeros = jnp.zeros(num_buffers, jnp.int32)
-  return Replay(data=data, ptr=zeros, size=zeros)
+  return Replay(data=data, ptr=zeros, size=zeros, added=zeros)
 
 
 def add(replay: Replay, transition: dict, mask: jax.Array) -> Replay:
@@ -47,7 +49,7 @@ def add(replay: Replay, transition: dict, mask: jax.Array) -> Replay:
   data = jax.tree.map(put, replay.data, transition)
   step = mask.astype(jnp.int32)
   return Replay(data=data, ptr=(replay.ptr + step) % cap,
-                size=jnp.minimum(replay.size + step, cap))
+                size=jnp.minimum(replay.size + step, cap), added=replay.added + step)
 
 
 def sample(replay: Replay, buffer: int, key: jax.Array, batch_size: int) -> dict:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections import defaultdict
 
 import jax
@@ -20,7 +21,7 @@ from softdmp_jax import plots, results
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, make_train
 from softdmp_jax.envs.maze_env import make_env
-from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
+from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
 from softdmp_jax.policies import HParams
 
 # Methods in the order of the paper's legends; the first three carry an eta grid.
@@ -76,7 +77,8 @@ def _save_group(path, state, n, runs, seeds) -> dict:
   ep = _episodes_host(state, n)
   results.save_npz(path, labels=np.asarray([r["label"] for r in runs]), seeds=seeds,
                    steps=np.asarray(jax.device_get(state.t))[:n],
-                   loss=np.asarray(jax.device_get(state.loss))[:n], **ep)
+                   loss=np.asarray(jax.device_get(state.loss))[:n],
+                   replay_added=np.asarray(jax.device_get(state.replay.added))[:n], **ep)
   return ep
 
 
@@ -92,7 +94,7 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
       f"{n_dev} device(s)")
   seed_keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.key(learning["seed"]), j))(
       jnp.arange(seeds))  # seed j: the same key in every configuration
-  per_run, timing = {}, {}
+  prepared = []
   for program, members in groups.items():
     runs = [r for _, r in members]
     dcfg = deep_config(program, learning)
@@ -100,7 +102,24 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
     hp = group_hparams(program, runs, seeds, learning)
     keys = jnp.tile(seed_keys, len(runs))
     (hp, keys), n = pad_batch((hp, keys), n_dev)
-    init, chunk = sharded(trainer.init), sharded(trainer.chunk)
+    prepared.append((program, members, dcfg, hp, keys, n, sharded(trainer.init),
+                     sharded(trainer.chunk)))
+
+  def compile_group(group):
+    _, _, _, hp, keys, _, init, chunk = group
+    state = jax.eval_shape(init.mapped, keys, hp)
+    return compile_sharded(init, keys, hp), compile_sharded(chunk, state, hp)
+
+  # XLA compiles on host threads: the programs' compilations overlap.
+  t = time.perf_counter()
+  with ThreadPoolExecutor(len(prepared)) as pool:
+    compiled = list(pool.map(compile_group, prepared))
+  compile_s = time.perf_counter() - t
+  log(f"  compiled {len(prepared)} program(s) in {compile_s:.1f} s (in parallel)")
+
+  per_run, timing = {}, {"compile_s": round(compile_s, 2)}
+  for (program, members, dcfg, hp, keys, n, _, _), (init, chunk) in zip(prepared, compiled):
+    runs = [r for _, r in members]
     t = time.perf_counter()
     state = init(keys, hp)
     jax.block_until_ready(state.t)
@@ -115,8 +134,7 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
         state = chunk(state, hp)
         jax.block_until_ready(state.t)
         chunk_s.append(time.perf_counter() - t)
-        ep = jax.device_get(state.episodes)
-        done = np.asarray(ep.count)[:n]
+        done = np.asarray(jax.device_get(state.episodes.count))[:n]
         bar.set_postfix(episodes=int(done.sum()), loss=f"{float(np.mean(state.loss[:n])):.3g}")
     except KeyboardInterrupt:
       _save_group(out_dir / "groups" / f"{program}.partial.npz", state, n, runs, seeds)
@@ -124,18 +142,17 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
           f"{out_dir}/groups/")
       raise
     ep = _save_group(out_dir / "groups" / f"{program}.npz", state, n, runs, seeds)
-    steady = chunk_s[1:] or chunk_s
-    steady_rate = n * dcfg.chunk_steps / float(np.median(steady))
-    timing[program] = {
-        "agents": n, "init_s": round(t_init, 2), "first_chunk_s": round(chunk_s[0], 2),
-        "compile_s_est": round(chunk_s[0] - float(np.median(steady)), 2) if chunk_s[1:] else None,
-        "wall_s": round(t_init + sum(chunk_s), 2), "agent_steps_per_s": round(steady_rate, 1),
-        "replay_bytes_per_agent": int(mem)}
+    run_s = sum(chunk_s)
+    rate = n * dcfg.n_steps / run_s
+    timing[program] = {"agents": n, "init_s": round(t_init, 2), "run_s": round(run_s, 2),
+                       "agent_steps_per_s": round(rate, 1),
+                       "batched_step_ms": round(1e3 * run_s / dcfg.n_steps, 3),
+                       "replay_bytes_per_agent": int(mem)}
     for k, (i, run) in enumerate(members):
       sl = slice(k * seeds, (k + 1) * seeds)
       per_run[i] = {key: v[sl] for key, v in ep.items()}
-    log(f"  {program}: {n} agents, {timing[program]['wall_s']:.1f} s "
-        f"({steady_rate:.0f} agent-steps/s after compilation; replay "
+    log(f"  {program}: {n} agents, {run_s:.1f} s ({rate:.0f} agent-steps/s, "
+        f"{timing[program]['batched_step_ms']:.2f} ms per batched step; replay "
         f"{mem / 1e6:.1f} MB/agent)")
 
   rows, curves = summarize(cfg, per_run)
@@ -154,7 +171,7 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
   results.save_figure(out_dir / "scatter.png", fig)
   plots.plt.close(fig)
   log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, learning_curves.png, scatter.png, groups/)")
-  agent_steps = sum(t["agents"] for t in timing.values()) * learning["n_steps"]
+  agent_steps = sum(timing[p]["agents"] for p in groups) * learning["n_steps"]
   return {"agent_steps": agent_steps, "timing": timing,
           "best": {r["method"]: r["label"] for r in best},
           "figures": ["learning_curves.png", "scatter.png"]}

@@ -1,0 +1,179 @@
+"""Deep agents: the shared TD target against direct hard max/min implementations (DQN, DMP),
+the replay buffers, and the smoke maze sweep end to end (sweeps/smoke_maze.toml)."""
+import csv
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from softdmp_jax import cli
+from softdmp_jax.deep import replay as rb
+from softdmp_jax.deep.agent import DeepConfig, exploration, module_rewards, td_loss
+from softdmp_jax.deep.networks import FusionQNet
+
+INF = float("inf")
+A = 5
+
+
+def _batch(key, b=12, image=(6, 6), beams=8):
+  ks = jax.random.split(key, 6)
+  obs = lambda k: {"image": jax.random.randint(k, (b,) + image + (3,), 0, 256).astype(jnp.uint8),
+                   "lidar": jax.random.uniform(k, (b, beams), minval=0.12, maxval=3.5)}
+  return {"obs": obs(ks[0]), "next_obs": obs(ks[1]),
+          "action": jax.random.randint(ks[2], (b,), 0, A),
+          "reward": jnp.where(jax.random.uniform(ks[3], (b,)) < 0.3, -0.5,
+                              jnp.where(jax.random.uniform(ks[4], (b,)) < 0.2, 5.0, 0.0)),
+          "terminal": jax.random.uniform(ks[5], (b,)) < 0.2}
+
+
+_CACHE = {}
+
+
+def _net_and_params():
+  if not _CACHE:
+    net = FusionQNet(num_actions=A, hidden=16, conv_features=(4, 4), lidar_features=8)
+    batch = _batch(jax.random.key(0))
+    k1, k2 = jax.random.split(jax.random.key(1))
+    one = jax.tree.map(lambda x: x[0], batch["obs"])
+    _CACHE["v"] = (net, net.init(k1, one), net.init(k2, one), batch)
+  return _CACHE["v"]
+
+
+def _direct_loss(net, params, target, batch, r, gamma, reduce):
+  """A textbook DQN/MaxPain loss written with jnp.max / jnp.min, no mellowmax."""
+  q = net.apply(params, batch["obs"])
+  q_sa = q[jnp.arange(q.shape[0]), batch["action"]]
+  q_next = net.apply(target, batch["next_obs"])
+  y = r + gamma * (1.0 - batch["terminal"]) * reduce(q_next, axis=-1)
+  return jnp.mean(optax.huber_loss(q_sa, jax.lax.stop_gradient(y)))
+
+
+class TargetTest(chex.TestCase):
+  """Each check with and without jit (chex variants)."""
+
+  @chex.variants(with_jit=True, without_jit=True)
+  def test_dqn_is_sql_at_eta_inf(self):
+    net, params, target, batch = _net_and_params()
+    ours = self.variant(jax.value_and_grad(
+        lambda p: td_loss(net.apply, p, target, batch, batch["reward"], INF, 0.9, 1.0)))
+    l1, g1 = ours(params)
+    l2, g2 = jax.value_and_grad(
+        lambda p: _direct_loss(net, p, target, batch, batch["reward"], 0.9, jnp.max))(params)
+    np.testing.assert_allclose(l1, l2, rtol=1e-6)
+    chex.assert_trees_all_close(g1, g2, rtol=1e-5, atol=1e-7)
+
+  @chex.variants(with_jit=True, without_jit=True)
+  def test_dmp_is_softdmp_at_eta_plus_minus_inf(self):
+    """DMP: Q+ learns r+ with max, Q- learns r- with min; the module-stacked (vmapped) loss
+    at (+inf, -inf) equals the two direct losses, values and gradients."""
+    net, params, target, batch = _net_and_params()
+    stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, target)
+    targets = jax.tree.map(lambda a, b: jnp.stack([b, a]), params, target)
+    r = module_rewards("softdmp_one", batch["reward"])
+    np.testing.assert_array_equal(r[0], np.maximum(batch["reward"], 0))
+    np.testing.assert_array_equal(r[1], np.minimum(batch["reward"], 0))
+
+    @self.variant
+    def ours(p):
+      f = lambda pm, tm, rm, e, g: td_loss(net.apply, pm, tm, batch, rm, e, g, 1.0)
+      return jax.vmap(jax.value_and_grad(f))(p, targets, r, jnp.array([INF, -INF]),
+                                            jnp.array([0.99, 0.9]))
+
+    loss, grads = ours(stacked)
+    for m, (reduce, gamma) in enumerate(((jnp.max, 0.99), (jnp.min, 0.9))):
+      pm = jax.tree.map(lambda x: x[m], stacked)
+      tm = jax.tree.map(lambda x: x[m], targets)
+      l_direct, g_direct = jax.value_and_grad(
+          lambda p: _direct_loss(net, p, tm, batch, r[m], gamma, reduce))(pm)
+      np.testing.assert_allclose(loss[m], l_direct, rtol=1e-6)
+      chex.assert_trees_all_close(jax.tree.map(lambda x: x[m], grads), g_direct, rtol=1e-5,
+                                  atol=1e-7)
+
+  @chex.variants(with_jit=True, without_jit=True)
+  def test_replay_circular_masked_writes(self):
+    example = {"image": jnp.zeros((2, 2, 3), jnp.uint8), "r": jnp.float32(0)}
+    buf = rb.init_replay(example, capacity=3, num_buffers=2)
+
+    @self.variant
+    def put(b, i, mask):
+      return rb.add(b, {"image": jnp.full((2, 2, 3), i, jnp.uint8),
+                        "r": i.astype(jnp.float32)}, mask)
+
+    for i in range(5):  # buffer 0 gets every transition, buffer 1 the odd ones
+      buf = put(buf, jnp.int32(i), jnp.array([True, i % 2 == 1]))
+    assert buf.data["image"].dtype == jnp.uint8
+    np.testing.assert_array_equal(buf.size, [3, 2])
+    np.testing.assert_array_equal(buf.added, [5, 2])
+    np.testing.assert_array_equal(buf.ptr, [2, 2])
+    np.testing.assert_array_equal(buf.data["r"][0], [3, 4, 2])  # 0 and 1 overwritten
+    np.testing.assert_array_equal(buf.data["r"][1], [1, 3, 0])
+    batch = rb.sample(buf, 1, jax.random.key(0), 64)
+    assert set(np.asarray(batch["r"]).tolist()) == {1.0, 3.0}  # only filled slots
+    assert rb.nbytes(buf) == 2 * 3 * (12 + 4)
+
+
+def test_soft_target_at_eta_zero_backs_up_the_mean():
+  net, params, target, batch = _net_and_params()
+  q_next = net.apply(target, batch["next_obs"])
+  q = net.apply(params, batch["obs"])
+  q_sa = jnp.take_along_axis(q, batch["action"][:, None], 1)[:, 0]
+  y_mean = batch["reward"] + 0.9 * (1.0 - batch["terminal"]) * q_next.mean(-1)
+  np.testing.assert_allclose(
+      td_loss(net.apply, params, target, batch, batch["reward"], 0.0, 0.9, 1.0),
+      jnp.mean(optax.huber_loss(q_sa, y_mean)), rtol=1e-5)
+
+
+def test_exploration_schedule():
+  eps = exploration(jnp.array([0, 50, 100, 1000]), 0.05, 100)
+  np.testing.assert_allclose(eps, [1.0, 0.525, 0.05, 0.05], rtol=1e-6)
+
+
+def test_config_rejects_bad_values():
+  with pytest.raises(ValueError, match="n_steps"):
+    DeepConfig(n_steps=1500, chunk_steps=1000)
+  with pytest.raises(ValueError, match="optimizer"):
+    DeepConfig(optimizer="lbfgs")
+
+
+# ------------------------------------------------------------ the smoke sweep, end to end
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+  out = tmp_path_factory.mktemp("results")
+  code = cli.main(["sweep", "smoke_maze", "--out", str(out), "--no-progress"])
+  assert code == 0
+  return out / "smoke_maze"
+
+
+def test_smoke_sweep_outputs(smoke):
+  for f in ("config.json", "manifest.json", "summary.csv", "arrays.npz", "learning_curves.png",
+            "scatter.png", "groups/sql.npz", "groups/softdmp_one.npz", "groups/softdmp_sep.npz"):
+    assert (smoke / f).is_file(), f
+  rows = list(csv.DictReader(open(smoke / "summary.csv")))
+  assert {r["method"] for r in rows} == {"dqn", "sql", "dmp", "softdmp_one", "softdmp_sep"}
+  for r in rows:
+    assert float(r["episodes_plotted"]) >= 1
+    assert 1 <= float(r["step_length_mean"]) <= 100  # the smoke cap is 100 steps
+    assert 0 <= float(r["collision_rate_per_step"]) <= 1
+
+
+def test_smoke_sweep_learning_state(smoke):
+  for program, buffers in (("sql", 1), ("softdmp_one", 1), ("softdmp_sep", 2)):
+    g = np.load(smoke / "groups" / f"{program}.npz")
+    assert (g["steps"] == 600).all()
+    added = g["replay_added"]
+    assert added.shape[1] == buffers
+    # every transition is stored once: in the one buffer, or in exactly one of the two
+    np.testing.assert_array_equal(added.sum(1), 600)
+    if buffers == 2:
+      assert (added[:, 1] > 0).all() and (added[:, 0] > 0).all()
+    assert np.isfinite(g["loss"]).all() and (g["loss"] > 0).all()
+    count, length = g["count"], g["length"]
+    # every step belongs to an episode: finished ones add up to at most the steps taken
+    for c, ln in zip(count, length):
+      assert ln[:min(c, ln.size)].sum() <= 600
+      assert c >= 6  # 600 steps with 100-step truncation
+    assert (g["collisions"] <= g["length"]).all()

@@ -45,8 +45,14 @@ def _cmd_sweep(args) -> int:
 
     print(json.dumps(cfg, indent=2, default=str))
     return 0
+  import signal
+
   from softdmp_jax.sweeps import run_sweep
 
+  def stop(signum, frame):  # SIGTERM (a scheduler, `timeout`): stop like Ctrl-C, keep results
+    raise KeyboardInterrupt
+
+  signal.signal(signal.SIGTERM, stop)
   try:
     out = run_sweep(cfg, args.out, progress=not args.no_progress)
   except KeyboardInterrupt:

@@ -10,6 +10,7 @@ import optax
 import pytest
 
 from softdmp_jax import cli
+from softdmp_jax.config import load_config
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, exploration, module_rewards, td_loss
 from softdmp_jax.deep.networks import FusionQNet
@@ -72,7 +73,7 @@ class TargetTest(chex.TestCase):
     net, params, target, batch = _net_and_params()
     stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, target)
     targets = jax.tree.map(lambda a, b: jnp.stack([b, a]), params, target)
-    r = module_rewards("softdmp_one", batch["reward"])
+    r = module_rewards(1, batch["reward"])
     np.testing.assert_array_equal(r[0], np.maximum(batch["reward"], 0))
     np.testing.assert_array_equal(r[1], np.minimum(batch["reward"], 0))
 
@@ -148,9 +149,16 @@ def smoke(tmp_path_factory):
   return out / "smoke_maze"
 
 
+def test_module_rewards_per_kind():
+  r = jnp.array([5.0, -0.5, 0.0])
+  np.testing.assert_array_equal(module_rewards(0, r), [[5.0, -0.5, 0.0], [0, 0, 0]])
+  for kind in (1, 2):
+    np.testing.assert_array_equal(module_rewards(kind, r), [[5.0, 0, 0], [0, -0.5, 0]])
+
+
 def test_smoke_sweep_outputs(smoke):
-  for f in ("config.json", "manifest.json", "summary.csv", "arrays.npz", "learning_curves.png",
-            "scatter.png", "groups/sql.npz", "groups/softdmp_one.npz", "groups/softdmp_sep.npz"):
+  for f in ("config.json", "manifest.json", "summary.csv", "agents.npz", "learning_curves.png",
+            "scatter.png"):
     assert (smoke / f).is_file(), f
   rows = list(csv.DictReader(open(smoke / "summary.csv")))
   assert {r["method"] for r in rows} == {"dqn", "sql", "dmp", "softdmp_one", "softdmp_sep"}
@@ -161,19 +169,21 @@ def test_smoke_sweep_outputs(smoke):
 
 
 def test_smoke_sweep_learning_state(smoke):
-  for program, buffers in (("sql", 1), ("softdmp_one", 1), ("softdmp_sep", 2)):
-    g = np.load(smoke / "groups" / f"{program}.npz")
-    assert (g["steps"] == 600).all()
-    added = g["replay_added"]
-    assert added.shape[1] == buffers
-    # every transition is stored once: in the one buffer, or in exactly one of the two
-    np.testing.assert_array_equal(added.sum(1), 600)
-    if buffers == 2:
-      assert (added[:, 1] > 0).all() and (added[:, 0] > 0).all()
-    assert np.isfinite(g["loss"]).all() and (g["loss"] > 0).all()
-    count, length = g["count"], g["length"]
+  g = np.load(smoke / "agents.npz")
+  cfg = load_config("smoke_maze")
+  methods = np.repeat([r["method"] for r in cfg["run"]], cfg["learning"]["seeds"])
+  assert (g["steps"] == 600).all()
+  added = g["replay_added"]
+  # every transition is stored once: in the first buffer, or (softDMP-sep) in one of two
+  np.testing.assert_array_equal(added.sum(1), 600)
+  sep = methods == "softdmp_sep"
+  assert (added[sep] > 0).all() and (added[~sep, 1] == 0).all()
+  loss = g["loss"]
+  assert np.isfinite(loss).all() and (loss[:, 0] > 0).all()
+  single = np.isin(methods, ["dqn", "sql"])
+  assert (loss[single, 1] == 0).all() and (loss[~single, 1] > 0).all()  # SQL's module 2 idles
+  for c, ln in zip(g["count"], g["length"]):
     # every step belongs to an episode: finished ones add up to at most the steps taken
-    for c, ln in zip(count, length):
-      assert ln[:min(c, ln.size)].sum() <= 600
-      assert c >= 6  # 600 steps with 100-step truncation
-    assert (g["collisions"] <= g["length"]).all()
+    assert ln[:min(c, ln.size)].sum() <= 600
+    assert c >= 6  # 600 steps with 100-step truncation
+  assert (g["collisions"] <= g["length"]).all()

@@ -1,28 +1,31 @@
 """Deep DQN, SQL, DMP, softDMP-one and softDMP-sep on the MJX mazes ([softDMP] Section V.C).
 
-One learner serves all five methods. An agent holds a stack of M Q-networks (parameters
-stacked on a leading module axis): M = 1 for SQL, which learns the full reward R with one
-eta, and M = 2 for the MaxPain methods, Q+ learning r+ = max(R, 0) with eta+ and Q- learning
-r- = min(R, 0) with eta-. Every module learns with the same soft target
-y = r + gamma (1 - terminal) MM_eta Q_target(s', .) (`operators.soft_q_target`), so
+One learner serves all five methods, in one compiled program. Every agent holds two
+Q-networks (parameters stacked on a leading module axis) and two replay buffers, and a
+traced `kind` says which method it is:
 
-- DQN is the ``sql`` program at eta = +inf,
-- DMP is the ``softdmp_one`` program at (eta+, eta-) = (+inf, -inf),
+- kind 0, SQL: module 0 learns the full reward R with one eta (module 1 is idle); one buffer.
+  DQN is SQL at eta = +inf.
+- kind 1, softDMP-one: Q+ (module 0) learns r+ = max(R, 0) with eta+, Q- (module 1) learns
+  r- = min(R, 0) with eta-; both sample one shared buffer. DMP is softDMP-one at
+  (eta+, eta-) = (+inf, -inf).
+- kind 2, softDMP-sep: as kind 1, but each transition goes to the negative buffer (Q-'s)
+  with probability D = pi-(a|s) / (pi-(a|s) + pi+(a|s)), else to the positive one (Q+'s).
 
-and the three compiled programs (``sql``, ``softdmp_one``, ``softdmp_sep``) differ only in
-the number of modules and in where transitions go: ``sql`` and ``softdmp_one`` keep one
-buffer that every module samples; ``softdmp_sep`` keeps two, and each transition goes to the
-negative buffer (Q-'s) with probability D = pi-(a|s) / (pi-(a|s) + pi+(a|s)), else to the
-positive one (Q+'s).
+Every module learns with the same soft target y = r + gamma (1 - terminal) MM_eta
+Q_target(s', .) (`operators.soft_q_target`). A whole grid of methods, etas and seeds is one
+batch: a GPU running a few dozen robots is bound by kernel-launch latency, so one program for
+every method costs about what one method alone costs (three programs in turn cost three times
+as much). The price is an idle second network and an empty second buffer for SQL agents.
 
 Acting ([softDMP] Section IV.B, `policies.behaviour_probs`): SQL from pi ∝ exp(eta Q);
 MaxPain from w pi+ + (1 - w) ¬pi- with hard-max weighting. Exploration on top (project
 choice): with probability eps_t a uniform action, eps_t decaying linearly from 1 to the
 agent's `epsilon` over `explore_steps`.
 
-Every agent learns online from its own robot; the batch is over agents. eta, alpha, gamma
-and epsilon are traced leaves (`policies.HParams`), so one program serves a whole
-eta x seed grid. `make_train(env, config)` returns batch-first functions (vmap is inside):
+Every agent learns online from its own robot; the batch is over agents. eta, alpha, gamma,
+epsilon and kind are traced leaves (`DeepHParams`), so one program serves a whole
+method x eta x seed grid. `make_train(env, config)` returns batch-first functions (vmap is inside):
 the step counter is shared by the batch, so "learn every k steps" and "copy the target every
 T steps" are real branches rather than per-agent selects.
 """
@@ -41,20 +44,32 @@ from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.networks import FusionQNet
 from softdmp_jax.policies import HParams, behaviour_probs, module_update_mask, sample_action
 
-PROGRAMS = ("sql", "softdmp_one", "softdmp_sep")
-# The paper's five methods and the program (and fixed etas) each one is.
-METHODS = {"dqn": "sql", "sql": "sql", "dmp": "softdmp_one", "softdmp_one": "softdmp_one",
-           "softdmp_sep": "softdmp_sep"}
+KINDS = ("sql", "softdmp_one", "softdmp_sep")
+# The paper's five methods and the kind each one is (dqn and dmp with their etas fixed).
+METHODS = {"dqn": 0, "sql": 0, "dmp": 1, "softdmp_one": 1, "softdmp_sep": 2}
 OPTIMIZERS = ("sgd", "adam", "rmsprop")
-# Which buffer each module samples.
-BUFFER_OF = {"sql": (0,), "softdmp_one": (0, 0), "softdmp_sep": (0, 1)}
+
+
+@flax.struct.dataclass
+class DeepHParams:
+  """One agent's hyperparameters, all traced (a batch of agents: a leading axis on each).
+
+  eta, alpha, gamma: [2], modules [Q+, Q-] (SQL: [Q, unused]). epsilon: final exploration
+  probability. kind: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (KINDS).
+  """
+
+  eta: jax.Array
+  alpha: jax.Array
+  gamma: jax.Array
+  epsilon: jax.Array
+  kind: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
 class DeepConfig:
   """Static settings of one compiled program (documented in docs/reproduction.md).
 
-  program: "sql", "softdmp_one" or "softdmp_sep". n_steps: control steps per agent, run in
+  n_steps: control steps per agent, run in
   chunks of chunk_steps (one compiled chunk; the host loops and shows progress).
   buffer_size: capacity of each replay buffer; batch_size: minibatch per module and update;
   min_replay: a module learns once its buffer holds this many; train_every: env steps per
@@ -65,7 +80,6 @@ class DeepConfig:
   counted, not stored). conv_features, hidden: network sizes.
   """
 
-  program: str = "sql"
   n_steps: int = 100_000
   chunk_steps: int = 1_000
   buffer_size: int = 10_000
@@ -82,8 +96,6 @@ class DeepConfig:
   hidden: int = 256
 
   def __post_init__(self):
-    if self.program not in PROGRAMS:
-      raise ValueError(f"unknown program {self.program!r}; choose one of {PROGRAMS}")
     if self.optimizer not in OPTIMIZERS:
       raise ValueError(f"unknown optimizer {self.optimizer!r}; choose one of {OPTIMIZERS}")
     for name in ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
@@ -94,14 +106,6 @@ class DeepConfig:
     if self.n_steps % self.chunk_steps:
       raise ValueError(f"n_steps ({self.n_steps}) must be a multiple of chunk_steps "
                        f"({self.chunk_steps})")
-
-  @property
-  def num_modules(self) -> int:
-    return 1 if self.program == "sql" else 2
-
-  @property
-  def num_buffers(self) -> int:
-    return 2 if self.program == "softdmp_sep" else 1
 
   @property
   def num_chunks(self) -> int:
@@ -133,11 +137,11 @@ class AgentState:
   t: jax.Array  # control steps taken (equal across a batch)
   ep_return: jax.Array
   episodes: Episodes
-  loss: jax.Array  # [M], the last update's TD loss per module
+  loss: jax.Array  # [2], the last update's TD loss per module
 
 
 class DeepTrainer(NamedTuple):
-  """init(keys [N], hp [N]) -> state; chunk(state, hp) -> state after chunk_steps more
+  """init(keys [N], hp: DeepHParams [N]) -> state; chunk(state, hp) -> state after chunk_steps more
   control steps; train(keys, hp) -> state after n_steps. All batch-first and jit-able."""
 
   init: Callable
@@ -146,9 +150,12 @@ class DeepTrainer(NamedTuple):
   network: FusionQNet
 
 
-def module_rewards(program: str, r: jax.Array) -> jax.Array:
-  """The reward each module learns: [M, ...]. SQL: R; MaxPain: (r+, r-) = (max(R,0), min(R,0))."""
-  return r[None] if program == "sql" else jnp.stack(ops.split_reward(r))
+def module_rewards(kind, r: jax.Array) -> jax.Array:
+  """The reward each module learns: [2, ...]. SQL (kind 0): (R, 0); MaxPain: (r+, r-) =
+  (max(R, 0), min(R, 0))."""
+  r_plus, r_minus = ops.split_reward(r)
+  single = jnp.asarray(kind) == 0
+  return jnp.stack([jnp.where(single, r, r_plus), jnp.where(single, 0.0, r_minus)])
 
 
 def td_loss(apply_fn, params, target_params, batch: dict, r, eta, gamma, huber_delta):
@@ -180,14 +187,13 @@ def exploration(t, epsilon_final, explore_steps: int):
 
 
 def make_train(env, config: DeepConfig) -> DeepTrainer:
-  """Build the training functions of one program on one env (PureJaxRL style).
+  """Build the training functions on one env (PureJaxRL style).
 
   `env` must be made with final_obs=True (the transition's s' at an episode end is the
   state the action reached, not the next episode's start).
   """
   if not env.options.final_obs:
     raise ValueError("make_train needs an env made with final_obs=True")
-  program, m_count = config.program, config.num_modules
   net = FusionQNet(num_actions=env.num_actions, lidar_scale=env.options.lidar_max,
                    conv_features=tuple(config.conv_features), hidden=config.hidden)
   direction = {"sgd": optax.identity, "adam": optax.scale_by_adam,
@@ -195,13 +201,13 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
   tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)
   per_module = jax.vmap  # over the module axis; in_axes=(0, None) shares an input
 
-  def init_agent(key, hp: HParams) -> AgentState:
-    if hp.eta.shape != (m_count,):
-      raise ValueError(f"program {program} needs hyperparameters for {m_count} module(s), "
-                       f"got eta of shape {hp.eta.shape}")
+  def init_agent(key, hp: DeepHParams) -> AgentState:
+    if hp.eta.shape != (2,) or hp.kind.shape != ():
+      raise ValueError(f"one agent's hyperparameters need eta of shape (2,) and a scalar "
+                       f"kind, got {hp.eta.shape} and {hp.kind.shape}")
     k_env, k_net, k_agent = jax.random.split(key, 3)
     env_state = env.reset(k_env)
-    params = per_module(net.init, (0, None))(jax.random.split(k_net, m_count), env_state.obs)
+    params = per_module(net.init, (0, None))(jax.random.split(k_net, 2), env_state.obs)
     example = {"obs": env_state.obs, "action": jnp.int32(0), "reward": jnp.float32(0),
                "next_obs": env_state.obs, "terminal": jnp.asarray(False)}
     e = config.max_episodes
@@ -210,26 +216,26 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
                         count=jnp.int32(0))
     return AgentState(env=env_state, params=params, target=params,
                       opt=per_module(tx.init)(params),
-                      replay=rb.init_replay(example, config.buffer_size, config.num_buffers),
+                      replay=rb.init_replay(example, config.buffer_size, 2),
                       key=k_agent, t=jnp.int32(0), ep_return=jnp.float32(0),
-                      episodes=episodes, loss=jnp.zeros(m_count, jnp.float32))
+                      episodes=episodes, loss=jnp.zeros(2, jnp.float32))
 
-  def act(agent: AgentState, hp: HParams) -> AgentState:
+  def act(agent: AgentState, hp: DeepHParams) -> AgentState:
     """One control step: choose, step the robot, store the transition, file the episode."""
     key, k_u, k_route = jax.random.split(agent.key, 3)
     obs = agent.env.obs
-    q = per_module(net.apply, (0, None))(agent.params, obs)  # [M, A]
+    q = per_module(net.apply, (0, None))(agent.params, obs)  # [2, A]
+    probs = jnp.where(hp.kind == 0, behaviour_probs("sql", q, hp),
+                      behaviour_probs("softdmp_one", q, hp))
     u = jax.random.uniform(k_u, (2,))
     eps = exploration(agent.t, hp.epsilon, config.explore_steps)
-    a = sample_action(behaviour_probs(program, q, hp), eps, u[0], u[1])
+    a = sample_action(probs, eps, u[0], u[1])
     nxt = env.step(agent.env, a)
     transition = {"obs": obs, "action": a, "reward": nxt.reward,
                   "next_obs": nxt.info["final_obs"], "terminal": nxt.done}
-    if program == "softdmp_sep":
-      mask = module_update_mask(program, q, a, hp, jax.random.uniform(k_route)) > 0.5
-    else:
-      mask = jnp.ones(1, bool)
-    replay = rb.add(agent.replay, transition, mask)
+    d_mask = module_update_mask("softdmp_sep", q, a, hp, jax.random.uniform(k_route))
+    negative = (hp.kind == 2) & (d_mask[1] > 0.5)
+    replay = rb.add(agent.replay, transition, jnp.stack([~negative, negative]))
     ep_return = agent.ep_return + nxt.reward
     ended = nxt.done | nxt.truncated
     ep, m = agent.episodes, nxt.info["episode_metrics"]
@@ -243,14 +249,16 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     return agent.replace(env=nxt, replay=replay, key=key, t=agent.t + 1,
                          ep_return=jnp.where(ended, 0.0, ep_return), episodes=episodes)
 
-  def learn(agent: AgentState, hp: HParams) -> AgentState:
-    """One minibatch update of every module whose buffer holds min_replay transitions."""
-    key, *ks = jax.random.split(agent.key, m_count + 1)
-    buffers = BUFFER_OF[program]
-    batches = [rb.sample(agent.replay, b, k, config.batch_size) for b, k in zip(buffers, ks)]
+  def learn(agent: AgentState, hp: DeepHParams) -> AgentState:
+    """One minibatch update of every live module whose buffer holds min_replay transitions."""
+    key, k0, k1 = jax.random.split(agent.key, 3)
+    buffers = jnp.stack([0, jnp.where(hp.kind == 2, 1, 0)])  # Q- reads the negative buffer
+    batches = [rb.sample(agent.replay, buffers[m], k, config.batch_size)
+               for m, k in enumerate((k0, k1))]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *batches)  # module axis first
-    ready = jnp.stack([agent.replay.size[b] >= config.min_replay for b in buffers])
-    r = jnp.stack([module_rewards(program, batch["reward"][m])[m] for m in range(m_count)])
+    live = jnp.stack([True, hp.kind != 0])
+    ready = live & (agent.replay.size[buffers] >= config.min_replay)
+    r = jnp.stack([module_rewards(hp.kind, batch["reward"][m])[m] for m in range(2)])
     loss_fn = lambda p, tp, b, rm, e, g: td_loss(net.apply, p, tp, b, rm, e, g,
                                                   config.huber_delta)
     loss, grads = per_module(jax.value_and_grad(loss_fn))(
@@ -266,7 +274,7 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     return agent.replace(params=params, opt=opt, key=key,
                          loss=jnp.where(ready, loss, agent.loss))
 
-  def batch_step(state: AgentState, hp: HParams) -> AgentState:
+  def batch_step(state: AgentState, hp: DeepHParams) -> AgentState:
     state = jax.vmap(act)(state, hp)
     t = state.t[0]  # shared by the batch: the branches below are real branches
     state = jax.lax.cond(t % config.train_every == 0, jax.vmap(learn), lambda s, _: s,
@@ -274,13 +282,13 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     return jax.lax.cond(t % config.target_every == 0,
                         lambda s: s.replace(target=s.params), lambda s: s, state)
 
-  def init(keys, hp: HParams) -> AgentState:
+  def init(keys, hp: DeepHParams) -> AgentState:
     return jax.vmap(init_agent)(keys, hp)
 
-  def chunk(state: AgentState, hp: HParams) -> AgentState:
+  def chunk(state: AgentState, hp: DeepHParams) -> AgentState:
     return jax.lax.fori_loop(0, config.chunk_steps, lambda _, s: batch_step(s, hp), state)
 
-  def train(keys, hp: HParams) -> AgentState:
+  def train(keys, hp: DeepHParams) -> AgentState:
     return jax.lax.fori_loop(0, config.num_chunks, lambda _, s: chunk(s, hp), init(keys, hp))
 
   return DeepTrainer(init=init, chunk=chunk, train=train, network=net)
@@ -288,17 +296,29 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
 
 def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.025,
                 alpha_minus=0.001, gamma=0.9, gamma_plus=0.99, gamma_minus=0.9,
-                epsilon=0.05) -> tuple[str, HParams]:
-  """(program, hyperparameters) of one of the paper's methods; defaults are the paper's
-  U-maze/T-maze settings (Section V.C). dqn and dmp fix eta to +inf and (+inf, -inf)."""
+                epsilon=0.05) -> DeepHParams:
+  """Hyperparameters of one of the paper's methods, any batch shape (arrays broadcast);
+  defaults are the paper's U-maze/T-maze settings (Section V.C). dqn and dmp fix their etas
+  to +inf and (+inf, -inf). For SQL/DQN, alpha and gamma are its own; for the MaxPain
+  methods alpha and gamma_plus are Q+'s, alpha_minus and gamma_minus Q-'s."""
   if method not in METHODS:
     raise ValueError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
   if method == "dqn":
     eta = jnp.inf
   if method == "dmp":
     eta_plus, eta_minus = jnp.inf, -jnp.inf
-  program = METHODS[method]
-  if program == "sql":
-    return program, HParams.sql(eta, alpha, gamma, epsilon)
-  return program, HParams.maxpain(eta_plus, eta_minus, alpha, alpha_minus, gamma_plus,
-                                  gamma_minus, epsilon)
+  kind = METHODS[method]
+  if kind == 0:
+    if eta is None:
+      raise ValueError(f"{method} needs eta")
+    eta_plus, eta_minus, gamma_plus, alpha_minus, gamma_minus = eta, 0.0, gamma, 0.0, 0.0
+  elif eta_plus is None or eta_minus is None:
+    raise ValueError(f"{method} needs eta_plus and eta_minus")
+  hp = HParams.maxpain(eta_plus, eta_minus, alpha, alpha_minus, gamma_plus, gamma_minus, epsilon)
+  return DeepHParams(eta=hp.eta, alpha=hp.alpha, gamma=hp.gamma, epsilon=hp.epsilon,
+                     kind=jnp.full(hp.epsilon.shape, kind, jnp.int32))
+
+
+def stack_hparams(hps: list[DeepHParams]) -> DeepHParams:
+  """Concatenate batches of hyperparameters (for example one per method) into one batch."""
+  return jax.tree.map(lambda *x: jnp.concatenate(x), *hps)

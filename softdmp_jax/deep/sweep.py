@@ -1,16 +1,16 @@
 """Run a `maze_learning` sweep (paper Fig 7): every configuration x seed on one maze.
 
-Configurations are grouped by compiled program (sql: DQN and SQL; softdmp_one: DMP and
-softDMP-one; softdmp_sep), so a maze's whole grid is three compilations. Each group runs in
-chunks with a progress bar and is written to groups/PROGRAM.npz as soon as it finishes (an
-interrupt writes PROGRAM.partial.npz with the episodes so far).
+The whole grid (all methods, etas and seeds) is one batch of agents in one compiled program
+(`deep.agent`), run in chunks with a progress bar. When it finishes, or is interrupted
+(Ctrl-C, or SIGTERM from a batch scheduler or `timeout`), every agent's episodes so far go to
+agents.npz (agents.partial.npz if interrupted) and the summary and figures are drawn from
+them, so an interrupted run still shows what it learned.
 """
 from __future__ import annotations
 
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
-from collections import defaultdict
 
 import jax
 import jax.numpy as jnp
@@ -19,10 +19,9 @@ from tqdm.auto import tqdm
 
 from softdmp_jax import plots, results
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.agent import DeepConfig, make_train
+from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
-from softdmp_jax.policies import HParams
 
 # Methods in the order of the paper's legends; the first three carry an eta grid.
 METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
@@ -43,138 +42,130 @@ def build_env(env_cfg: dict):
                   start_noise_heading=env_cfg["start_noise_heading"], final_obs=True)
 
 
-def deep_config(program: str, learning: dict) -> DeepConfig:
+def deep_config(learning: dict) -> DeepConfig:
   keys = ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay", "train_every",
           "target_every", "explore_steps", "optimizer", "max_grad_norm", "huber_delta",
           "max_episodes", "hidden")
-  return DeepConfig(program=program, **{k: learning[k] for k in keys})
+  return DeepConfig(**{k: learning[k] for k in keys})
 
 
-def group_hparams(program: str, runs: list[dict], seeds: int, learning: dict) -> HParams:
-  """The (run x seed) hyperparameters of one group; a run's own value wins over [learning]."""
-  def rep(key, default):
-    return np.repeat([default if r.get(key) is None else r[key] for r in runs],
-                     seeds).astype(np.float32)
+def grid_hparams(runs: list[dict], seeds: int, learning: dict) -> DeepHParams:
+  """The (run x seed) hyperparameters of a sweep; a run's own value wins over [learning]."""
+  def pick(run, key, default):
+    return np.full(seeds, default if run.get(key) is None else run[key], np.float32)
 
-  eps = np.full(len(runs) * seeds, learning["epsilon"], np.float32)
-  if program == "sql":
-    return HParams.sql(rep("eta", None), rep("alpha", learning["alpha"]),
-                       rep("gamma", learning["gamma"]), eps)
-  return HParams.maxpain(rep("eta_plus", None), rep("eta_minus", None),
-                         rep("alpha", learning["alpha"]),
-                         rep("alpha_minus", learning["alpha_minus"]),
-                         rep("gamma", learning["gamma_plus"]),
-                         rep("gamma_minus", learning["gamma_minus"]), eps)
+  hps = []
+  for run in runs:
+    sql = run["program"] == "sql"
+    hps.append(hparams_for(
+        run["method"], eta=None if run.get("eta") is None else pick(run, "eta", None),
+        eta_plus=None if sql or run["method"] == "dmp" else pick(run, "eta_plus", None),
+        eta_minus=None if sql or run["method"] == "dmp" else pick(run, "eta_minus", None),
+        alpha=pick(run, "alpha", learning["alpha"]),
+        alpha_minus=pick(run, "alpha_minus", learning["alpha_minus"]),
+        gamma=pick(run, "gamma", learning["gamma"]),
+        gamma_plus=pick(run, "gamma", learning["gamma_plus"]),
+        gamma_minus=pick(run, "gamma_minus", learning["gamma_minus"]),
+        epsilon=np.full(seeds, learning["epsilon"], np.float32)))
+  return stack_hparams(hps)
 
 
-def _episodes_host(state, n: int) -> dict:
+def _save_agents(path, state, n, cfg) -> dict:
   ep = jax.device_get(state.episodes)
-  return {k: np.asarray(getattr(ep, k))[:n] for k in ("length", "collisions", "ret", "success",
-                                                       "count")}
-
-
-def _save_group(path, state, n, runs, seeds) -> dict:
-  ep = _episodes_host(state, n)
-  results.save_npz(path, labels=np.asarray([r["label"] for r in runs]), seeds=seeds,
-                   steps=np.asarray(jax.device_get(state.t))[:n],
-                   loss=np.asarray(jax.device_get(state.loss))[:n],
-                   replay_added=np.asarray(jax.device_get(state.replay.added))[:n], **ep)
+  ep = {k: np.asarray(getattr(ep, k))[:n] for k in ("length", "collisions", "ret", "success",
+                                                     "count")}
+  get = lambda x: np.asarray(jax.device_get(x))[:n]
+  results.save_npz(path, labels=np.repeat([r["label"] for r in cfg["run"]],
+                                          cfg["learning"]["seeds"]),
+                   steps=get(state.t), loss=get(state.loss),
+                   replay_added=get(state.replay.added), **ep)
   return ep
 
 
 def run_maze_learning(cfg, layout, out_dir, progress, log):
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   env = build_env(cfg["env"])
-  groups = defaultdict(list)
-  for i, run in enumerate(cfg["run"]):
-    groups[run["program"]].append((i, run))
+  runs = cfg["run"]
   n_dev = batch_mesh().size
-  log(f"maze learning on {layout.name}: {len(cfg['run'])} configurations x {seeds} seeds, "
-      f"{learning['n_steps']} control steps each, {len(groups)} compiled program(s), "
-      f"{n_dev} device(s)")
+  dcfg = deep_config(learning)
+  trainer = make_train(env, dcfg)
   seed_keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.key(learning["seed"]), j))(
       jnp.arange(seeds))  # seed j: the same key in every configuration
-  prepared = []
-  for program, members in groups.items():
-    runs = [r for _, r in members]
-    dcfg = deep_config(program, learning)
-    trainer = make_train(env, dcfg)
-    hp = group_hparams(program, runs, seeds, learning)
-    keys = jnp.tile(seed_keys, len(runs))
-    (hp, keys), n = pad_batch((hp, keys), n_dev)
-    prepared.append((program, members, dcfg, hp, keys, n, sharded(trainer.init),
-                     sharded(trainer.chunk)))
-
-  def compile_group(group):
-    _, _, _, hp, keys, _, init, chunk = group
-    state = jax.eval_shape(init.mapped, keys, hp)
-    return compile_sharded(init, keys, hp), compile_sharded(chunk, state, hp)
-
-  # XLA compiles on host threads: the programs' compilations overlap.
+  hp = grid_hparams(runs, seeds, learning)
+  (hp, keys), n = pad_batch((hp, jnp.tile(seed_keys, len(runs))), n_dev)
+  log(f"maze learning on {layout.name}: {len(runs)} configurations x {seeds} seeds = {n} "
+      f"agents in one program, {learning['n_steps']} control steps each, {n_dev} device(s)")
+  init, chunk = sharded(trainer.init), sharded(trainer.chunk)
   t = time.perf_counter()
-  with ThreadPoolExecutor(len(prepared)) as pool:
-    compiled = list(pool.map(compile_group, prepared))
+  with ThreadPoolExecutor(2) as pool:  # XLA compiles on host threads: overlap the two
+    init_c = pool.submit(compile_sharded, init, keys, hp)
+    chunk_c = pool.submit(compile_sharded, chunk, jax.eval_shape(init.mapped, keys, hp), hp)
+    init_c, chunk_c = init_c.result(), chunk_c.result()
   compile_s = time.perf_counter() - t
-  log(f"  compiled {len(prepared)} program(s) in {compile_s:.1f} s (in parallel)")
-
-  per_run, timing = {}, {"compile_s": round(compile_s, 2)}
-  for (program, members, dcfg, hp, keys, n, _, _), (init, chunk) in zip(prepared, compiled):
-    runs = [r for _, r in members]
-    t = time.perf_counter()
-    state = init(keys, hp)
-    jax.block_until_ready(state.t)
-    t_init = time.perf_counter() - t
-    mem = rb.nbytes(state.replay) / len(hp.epsilon)
-    bar = tqdm(range(dcfg.num_chunks), desc=f"{program} ({n} agents)", unit="chunk",
-               disable=not progress, leave=True)
-    chunk_s = []
-    try:
-      for _ in bar:
-        t = time.perf_counter()
-        state = chunk(state, hp)
-        jax.block_until_ready(state.t)
-        chunk_s.append(time.perf_counter() - t)
-        done = np.asarray(jax.device_get(state.episodes.count))[:n]
-        bar.set_postfix(episodes=int(done.sum()), loss=f"{float(np.mean(state.loss[:n])):.3g}")
-    except KeyboardInterrupt:
-      _save_group(out_dir / "groups" / f"{program}.partial.npz", state, n, runs, seeds)
-      log(f"\ninterrupted: finished groups and this group's episodes so far are in "
-          f"{out_dir}/groups/")
-      raise
-    ep = _save_group(out_dir / "groups" / f"{program}.npz", state, n, runs, seeds)
-    run_s = sum(chunk_s)
-    rate = n * dcfg.n_steps / run_s
-    timing[program] = {"agents": n, "init_s": round(t_init, 2), "run_s": round(run_s, 2),
-                       "agent_steps_per_s": round(rate, 1),
-                       "batched_step_ms": round(1e3 * run_s / dcfg.n_steps, 3),
-                       "replay_bytes_per_agent": int(mem)}
-    for k, (i, run) in enumerate(members):
-      sl = slice(k * seeds, (k + 1) * seeds)
-      per_run[i] = {key: v[sl] for key, v in ep.items()}
-    log(f"  {program}: {n} agents, {run_s:.1f} s ({rate:.0f} agent-steps/s, "
-        f"{timing[program]['batched_step_ms']:.2f} ms per batched step; replay "
-        f"{mem / 1e6:.1f} MB/agent)")
-
+  t = time.perf_counter()
+  state = init_c(keys, hp)
+  jax.block_until_ready(state.t)
+  init_s = time.perf_counter() - t
+  mem = rb.nbytes(state.replay) / len(hp.epsilon)
+  log(f"  compiled in {compile_s:.1f} s; replay {mem / 1e6:.1f} MB per agent")
+  bar = tqdm(range(dcfg.num_chunks), desc=f"{n} agents", unit="chunk", disable=not progress,
+             leave=True)
+  chunk_s, interrupted = [], False
+  try:
+    for _ in bar:
+      t = time.perf_counter()
+      state = chunk_c(state, hp)
+      jax.block_until_ready(state.t)
+      chunk_s.append(time.perf_counter() - t)
+      done = np.asarray(jax.device_get(state.episodes.count))[:n]
+      bar.set_postfix(episodes=int(done.sum()), loss=f"{float(np.mean(state.loss[:n])):.3g}")
+      if not progress:
+        log(f"  chunk {len(chunk_s)}/{dcfg.num_chunks}: {chunk_s[-1]:.1f} s, "
+            f"{int(done.sum())} episodes finished")
+  except KeyboardInterrupt:
+    interrupted = True
+  steps_done = int(np.asarray(jax.device_get(state.t))[0])
+  ep = _save_agents(out_dir / ("agents.partial.npz" if interrupted else "agents.npz"), state, n,
+                    cfg)
+  run_s = sum(chunk_s)
+  timing = {"agents": n, "compile_s": round(compile_s, 2), "init_s": round(init_s, 2),
+            "run_s": round(run_s, 2), "steps_done": steps_done,
+            "agent_steps_per_s": round(n * steps_done / run_s, 1) if run_s else None,
+            "batched_step_ms": round(1e3 * run_s / steps_done, 3) if steps_done else None,
+            "replay_bytes_per_agent": int(mem)}
+  if steps_done:
+    log(f"  {steps_done} steps x {n} agents in {run_s:.1f} s "
+        f"({timing['agent_steps_per_s']:.0f} agent-steps/s, {timing['batched_step_ms']:.2f} "
+        f"ms per batched step)")
+  per_run = {i: {k: v[i * seeds:(i + 1) * seeds] for k, v in ep.items()}
+             for i in range(len(runs))}
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
-  results.save_npz(out_dir / "arrays.npz", **{
-      f"run{i}_{k}": v for i, d in per_run.items() for k, v in d.items()})
   best = best_per_method(rows)
   name = cfg["experiment"]["name"]
-  title = f"{layout.name}: {seeds} seeds (mean, band ±1 std; moving average {learning['smooth']})"
-  fig = plots.learning_curves({_legend(r): curves[r["label"]] for r in best},
-                              learning["smooth"], f"{name}: best eta per method, {title}")
-  results.save_figure(out_dir / "learning_curves.png", fig)
-  plots.plt.close(fig)
-  fig = plots.method_scatter(rows, best, f"{name} ({layout.name}): average over learning, "
-                             f"{seeds} seeds; lower left is better")
-  results.save_figure(out_dir / "scatter.png", fig)
-  plots.plt.close(fig)
-  log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, learning_curves.png, scatter.png, groups/)")
-  agent_steps = sum(timing[p]["agents"] for p in groups) * learning["n_steps"]
-  return {"agent_steps": agent_steps, "timing": timing,
-          "best": {r["method"]: r["label"] for r in best},
-          "figures": ["learning_curves.png", "scatter.png"]}
+  status = (f"INTERRUPTED at step {steps_done} of {learning['n_steps']}; " if interrupted
+            else "")
+  title = (f"{status}{layout.name}: {seeds} seeds (mean, band ±1 std; moving average "
+           f"{learning['smooth']})")
+  figures = []
+  if best:
+    fig = plots.learning_curves({_legend(r): curves[r["label"]] for r in best},
+                                learning["smooth"], f"{name}: best eta per method, {title}")
+    results.save_figure(out_dir / "learning_curves.png", fig)
+    plots.plt.close(fig)
+    fig = plots.method_scatter(rows, best, f"{name} ({layout.name}): {status}average over "
+                               f"learning, {seeds} seeds; lower left is better")
+    results.save_figure(out_dir / "scatter.png", fig)
+    plots.plt.close(fig)
+    figures = ["learning_curves.png", "scatter.png"]
+  log(f"  wrote {out_dir}/ (summary.csv, {'agents.partial.npz' if interrupted else 'agents.npz'}"
+      f"{', ' + ', '.join(figures) if figures else ''})")
+  extra = {"agent_steps": n * steps_done, "timing": timing, "interrupted": interrupted,
+           "best": {r["method"]: r["label"] for r in best}, "figures": figures}
+  if interrupted:
+    results.save_json(out_dir / "manifest.partial.json", extra)
+    raise KeyboardInterrupt
+  return extra
 
 
 def _legend(row) -> str:

@@ -1,6 +1,7 @@
 """Deep agents: the shared TD target against direct hard max/min implementations (DQN, DMP),
 the replay buffers, and the smoke maze sweep end to end (sweeps/smoke_maze.toml)."""
 import csv
+import json
 
 import chex
 import jax
@@ -140,6 +141,28 @@ def test_config_rejects_bad_values():
 
 
 # ------------------------------------------------------------ the smoke sweep, end to end
+
+def test_interrupted_sweep_keeps_its_episodes(tmp_path):
+  """An interrupt (Ctrl-C or SIGTERM) after the first chunk still writes every agent's
+  episodes, the summary and the figures, marked partial."""
+  from softdmp_jax.sweeps import run_sweep
+
+  cfg = load_config("smoke_maze", ["learning.n_steps=400", "learning.chunk_steps=200"])
+
+  def log(msg):
+    if msg.strip().startswith("chunk 1/"):
+      raise KeyboardInterrupt
+
+  with pytest.raises(KeyboardInterrupt):
+    run_sweep(cfg, tmp_path, progress=False, log=log)
+  out = tmp_path / "smoke_maze"
+  g = np.load(out / "agents.partial.npz")
+  assert (g["steps"] == 200).all() and (g["count"] >= 2).all()
+  rows = list(csv.DictReader(open(out / "summary.csv")))
+  assert len(rows) == len(cfg["run"]) and all(int(r["episodes_plotted"]) >= 2 for r in rows)
+  assert (out / "scatter.png").is_file() and not (out / "manifest.json").exists()
+  assert json.loads((out / "manifest.partial.json").read_text())["interrupted"] is True
+
 
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):

@@ -303,10 +303,11 @@ def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.02
   methods alpha and gamma_plus are Q+'s, alpha_minus and gamma_minus Q-'s."""
   if method not in METHODS:
     raise ValueError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
-  if method == "dqn":
-    eta = jnp.inf
+  inf = lambda like: jnp.full(jnp.shape(like) if like is not None else (), jnp.inf)
+  if method == "dqn":  # keep the batch shape of whatever eta came
+    eta = inf(eta)
   if method == "dmp":
-    eta_plus, eta_minus = jnp.inf, -jnp.inf
+    eta_plus, eta_minus = inf(eta_plus), -inf(eta_minus)
   kind = METHODS[method]
   if kind == 0:
     if eta is None:

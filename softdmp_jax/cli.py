@@ -47,6 +47,7 @@ def _cmd_sweep(args) -> int:
     return 0
   import signal
 
+  from softdmp_jax.checkpoint import CheckpointError
   from softdmp_jax.sweeps import run_sweep
 
   def stop(signum, frame):  # SIGTERM (a scheduler, `timeout`): stop like Ctrl-C, keep results
@@ -54,10 +55,13 @@ def _cmd_sweep(args) -> int:
 
   signal.signal(signal.SIGTERM, stop)
   try:
-    out = run_sweep(cfg, args.out, progress=not args.no_progress)
+    out = run_sweep(cfg, args.out, progress=not args.no_progress, resume=args.resume)
   except KeyboardInterrupt:
     print("softdmp: interrupted", file=sys.stderr)
     return 130
+  except CheckpointError as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
   print(f"results: {out}")
   return 0
 
@@ -109,6 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--out", default="results", help="results root (default: results/)")
   sp.add_argument("--no-progress", action="store_true", help="no progress bars")
   sp.add_argument("--dry-run", action="store_true", help="validate and print the config")
+  sp.add_argument("--resume", action="store_true",
+                  help="continue from the newest checkpoint (a finished sweep is not rerun)")
   sp.set_defaults(fn=_cmd_sweep)
 
   sp = sub.add_parser("render", help="draw a robot maze: map, camera frame, lidar scan")

@@ -132,6 +132,7 @@ SCHEMAS["maze_learning"] = {
         "gamma_plus": Key("float", 0.99, _gamma, "discount of Q+"),
         "gamma_minus": Key("float", 0.9, _gamma, "discount of Q-"),
         "smooth": Key("int", 10, _positive, "moving-average window of the plots"),
+        "checkpoint_every": Key("int", 10, _NONNEG, "chunks between checkpoints (0: none)"),
     },
 }
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import json
 import math
 import pathlib
 import time
@@ -37,20 +38,35 @@ def check_inputs(cfg: dict):
   return build_mdp(cfg["mdp"])
 
 
+def _same_config(path: pathlib.Path, cfg: dict) -> bool:
+  return path.is_file() and json.loads(path.read_text()) == json.loads(
+      json.dumps(cfg, default=results._jsonable))
+
+
 def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: bool = True,
-              log=print) -> pathlib.Path:
-  """Run a resolved config; returns the results folder results/NAME/."""
+              log=print, resume: bool = False) -> pathlib.Path:
+  """Run a resolved config; returns the results folder results/NAME/.
+
+  resume: a sweep that already finished with this config is not run again; a maze-learning
+  sweep continues from its newest checkpoint (tabular sweeps take seconds and rerun)."""
   out_dir = pathlib.Path(out_root) / cfg["experiment"]["name"]
   task = check_inputs(cfg)
+  if resume and (out_dir / "manifest.json").is_file() and _same_config(out_dir / "config.json",
+                                                                       cfg):
+    log(f"{out_dir}: already finished with this config; nothing to resume")
+    return out_dir
   started = dt.datetime.now(dt.timezone.utc)
   t0 = time.perf_counter()
   results.save_json(out_dir / "config.json", cfg)
+  (out_dir / "manifest.json").unlink(missing_ok=True)  # present only once this run finishes
   kind = cfg["experiment"]["kind"]
   if kind == "maze_learning":
-    from softdmp_jax.deep.sweep import run_maze_learning as runner
+    from softdmp_jax.deep.sweep import run_maze_learning
+
+    extra = run_maze_learning(cfg, task, out_dir, progress, log, resume=resume)
   else:
     runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[kind]
-  extra = runner(cfg, task, out_dir, progress, log)
+    extra = runner(cfg, task, out_dir, progress, log)
   results.save_json(out_dir / "manifest.json",
                     results.manifest(started, time.perf_counter() - t0, extra))
   return out_dir

@@ -2,6 +2,9 @@
 the replay buffers, and the smoke maze sweep end to end (sweeps/smoke_maze.toml)."""
 import csv
 import json
+import subprocess
+import sys
+import time
 
 import chex
 import jax
@@ -210,3 +213,34 @@ def test_smoke_sweep_learning_state(smoke):
     assert ln[:min(c, ln.size)].sum() <= 600
     assert c >= 6  # 600 steps with 100-step truncation
   assert (g["collisions"] <= g["length"]).all()
+
+
+def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
+  """A sweep killed with SIGKILL after its first checkpoint, then resumed, ends with exactly
+  the episodes, losses and buffer counts of the uninterrupted run (the `smoke` fixture)."""
+  out = tmp_path / "smoke_maze"
+  cmd = [sys.executable, "-m", "softdmp_jax.cli", "--devices", str(jax.local_device_count()),
+         "sweep", "smoke_maze", "--out", str(tmp_path), "--no-progress"]
+  proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+  try:
+    deadline = time.time() + 600
+    while not (out / "checkpoint" / "1").is_dir() and proc.poll() is None:
+      assert time.time() < deadline, "no checkpoint appeared"
+      time.sleep(0.2)
+  finally:
+    proc.kill()
+    proc.wait()
+  assert not (out / "agents.npz").exists(), "the run finished before it could be killed"
+  assert cli.main(["sweep", "smoke_maze", "--out", str(tmp_path), "--no-progress",
+                   "--resume"]) == 0
+  manifest = json.loads((out / "manifest.json").read_text())
+  assert manifest["timing"]["resumed_from_chunk"] >= 1
+  assert not (out / "checkpoint").exists()  # removed once the results are complete
+  resumed, full = np.load(out / "agents.npz"), np.load(smoke / "agents.npz")
+  for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
+    np.testing.assert_array_equal(resumed[k], full[k], err_msg=k)
+  # the last minibatch loss, a mean of 16: seen to differ in the 7th digit in some orders of
+  # the test suite (XLA's CPU reductions), while every episode above is identical
+  np.testing.assert_allclose(resumed["loss"], full["loss"], rtol=1e-5, atol=1e-9)
+  # a finished sweep is not run again
+  assert cli.main(["sweep", "smoke_maze", "--out", str(tmp_path), "--resume"]) == 0

@@ -9,6 +9,7 @@ them, so an interrupted run still shows what it learned.
 from __future__ import annotations
 
 import math
+import shutil
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -18,6 +19,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from softdmp_jax import plots, results
+from softdmp_jax.checkpoint import SweepCheckpoints
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
 from softdmp_jax.envs.maze_env import make_env
@@ -82,7 +84,7 @@ def _save_agents(path, state, n, cfg) -> dict:
   return ep
 
 
-def run_maze_learning(cfg, layout, out_dir, progress, log):
+def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False):
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   env = build_env(cfg["env"])
   runs = cfg["run"]
@@ -108,11 +110,19 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
   init_s = time.perf_counter() - t
   mem = rb.nbytes(state.replay) / len(hp.epsilon)
   log(f"  compiled in {compile_s:.1f} s; replay {mem / 1e6:.1f} MB per agent")
-  bar = tqdm(range(dcfg.num_chunks), desc=f"{n} agents", unit="chunk", disable=not progress,
-             leave=True)
-  chunk_s, interrupted = [], False
+  every = learning["checkpoint_every"]
+  ckpt = SweepCheckpoints(out_dir / "checkpoint", cfg)
+  start = 0
+  if resume and ckpt.latest() is not None:
+    start, state = ckpt.restore(state)
+    log(f"  resumed from the checkpoint after chunk {start}/{dcfg.num_chunks}")
+  elif resume:
+    log("  no checkpoint found: starting from the beginning")
+  bar = tqdm(range(start, dcfg.num_chunks), desc=f"{n} agents", unit="chunk",
+             disable=not progress, leave=True, initial=start, total=dcfg.num_chunks)
+  chunk_s, save_s, interrupted = [], 0.0, False
   try:
-    for _ in bar:
+    for c in bar:
       t = time.perf_counter()
       state = chunk_c(state, hp)
       jax.block_until_ready(state.t)
@@ -120,10 +130,16 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
       done = np.asarray(jax.device_get(state.episodes.count))[:n]
       bar.set_postfix(episodes=int(done.sum()), loss=f"{float(np.mean(state.loss[:n])):.3g}")
       if not progress:
-        log(f"  chunk {len(chunk_s)}/{dcfg.num_chunks}: {chunk_s[-1]:.1f} s, "
+        log(f"  chunk {c + 1}/{dcfg.num_chunks}: {chunk_s[-1]:.1f} s, "
             f"{int(done.sum())} episodes finished")
+      if every and (c + 1) % every == 0 and c + 1 < dcfg.num_chunks:
+        t = time.perf_counter()
+        ckpt.save(c + 1, state)
+        save_s += time.perf_counter() - t
   except KeyboardInterrupt:
     interrupted = True
+  finally:
+    ckpt.close()
   steps_done = int(np.asarray(jax.device_get(state.t))[0])
   ep = _save_agents(out_dir / ("agents.partial.npz" if interrupted else "agents.npz"), state, n,
                     cfg)
@@ -132,7 +148,8 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
             "run_s": round(run_s, 2), "steps_done": steps_done,
             "agent_steps_per_s": round(n * steps_done / run_s, 1) if run_s else None,
             "batched_step_ms": round(1e3 * run_s / steps_done, 3) if steps_done else None,
-            "replay_bytes_per_agent": int(mem)}
+            "replay_bytes_per_agent": int(mem), "resumed_from_chunk": start,
+            "checkpoint_s": round(save_s, 2)}
   if steps_done:
     log(f"  {steps_done} steps x {n} agents in {run_s:.1f} s "
         f"({timing['agent_steps_per_s']:.0f} agent-steps/s, {timing['batched_step_ms']:.2f} "
@@ -164,7 +181,12 @@ def run_maze_learning(cfg, layout, out_dir, progress, log):
            "best": {r["method"]: r["label"] for r in best}, "figures": figures}
   if interrupted:
     results.save_json(out_dir / "manifest.partial.json", extra)
+    log(f"  resume with: softdmp sweep ... --resume (newest checkpoint: chunk "
+        f"{ckpt.latest() or 0})")
     raise KeyboardInterrupt
+  shutil.rmtree(out_dir / "checkpoint", ignore_errors=True)  # the results are complete
+  (out_dir / "agents.partial.npz").unlink(missing_ok=True)
+  (out_dir / "manifest.partial.json").unlink(missing_ok=True)
   return extra
 
 

@@ -1,0 +1,94 @@
+"""Checkpoints of a running sweep with orbax: save every N chunks, resume after a crash.
+
+A checkpoint holds the whole training state (network parameters, optimizer states, replay
+buffers, environment states, PRNG keys, episodes so far) and the number of chunks done.
+Orbax writes each one to a temporary folder and renames it into place, so a `kill -9` at any
+moment leaves the previous checkpoint intact. The sweep's resolved config is stored beside
+it; resuming with a different config is refused.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import orbax.checkpoint as ocp
+
+from softdmp_jax import results
+
+
+class CheckpointError(RuntimeError):
+  """A checkpoint that cannot be resumed (another config, or unreadable)."""
+
+
+def _is_key(x) -> bool:
+  return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _to_storable(state) -> dict:
+  """The state's leaves by position, typed PRNG keys as their raw uint32 data; empty arrays
+  (mjx.Data has several) are left out, as orbax cannot store them."""
+  leaves = jax.tree.leaves(state)
+  raw = [jax.random.key_data(x) if _is_key(x) else x for x in leaves]
+  return {f"{i:05d}": x for i, x in enumerate(raw) if x.size > 0}
+
+
+def _from_storable(stored: dict, like):
+  leaves, treedef = jax.tree.flatten(like)
+  out = []
+  for i, x in enumerate(leaves):
+    s = stored.get(f"{i:05d}")
+    if s is None:
+      out.append(x)  # an empty array
+    elif _is_key(x):
+      out.append(jax.random.wrap_key_data(s, impl=jax.random.key_impl(x)))
+    else:
+      out.append(s)
+  return jax.tree.unflatten(treedef, out)
+
+
+class SweepCheckpoints:
+  """Checkpoints of one sweep in `folder` (results/NAME/checkpoint/)."""
+
+  def __init__(self, folder: pathlib.Path, cfg: dict):
+    self.folder = pathlib.Path(folder).resolve()
+    self.cfg = json.loads(json.dumps(cfg, default=results._jsonable))
+    self._manager = None
+
+  @property
+  def manager(self) -> ocp.CheckpointManager:
+    if self._manager is None:
+      self._manager = ocp.CheckpointManager(
+          self.folder, options=ocp.CheckpointManagerOptions(max_to_keep=1, create=True))
+    return self._manager
+
+  def latest(self) -> int | None:
+    """Chunks done in the newest complete checkpoint, or None."""
+    if not self.folder.is_dir():
+      return None
+    return self.manager.latest_step()
+
+  def save(self, chunks_done: int, state) -> None:
+    cfg_path = self.folder / "config.json"
+    if not cfg_path.is_file():
+      results.save_json(cfg_path, self.cfg)
+    self.manager.save(chunks_done, args=ocp.args.StandardSave(_to_storable(state)))
+    self.manager.wait_until_finished()
+
+  def restore(self, like):
+    """(chunks_done, state) from the newest checkpoint, shaped and sharded like `like`."""
+    step = self.latest()
+    if step is None:
+      raise CheckpointError(f"{self.folder}: no checkpoint to resume from")
+    saved = json.loads((self.folder / "config.json").read_text())
+    if saved != self.cfg:
+      diff = sorted(k for k in set(saved) | set(self.cfg) if saved.get(k) != self.cfg.get(k))
+      raise CheckpointError(f"{self.folder}: saved with another config (sections differing: "
+                            f"{', '.join(diff)}); rerun without --resume to start over")
+    stored = self.manager.restore(step, args=ocp.args.StandardRestore(_to_storable(like)))
+    return step, _from_storable(stored, like)
+
+  def close(self) -> None:
+    if self._manager is not None:
+      self._manager.close()

@@ -92,3 +92,4 @@ class SweepCheckpoints:
   def close(self) -> None:
     if self._manager is not None:
       self._manager.close()
+      self._manager = None

@@ -52,11 +52,13 @@ def add(replay: Replay, transition: dict, mask: jax.Array) -> Replay:
                 size=jnp.minimum(replay.size + step, cap), added=replay.added + step)
 
 
-def sample(replay: Replay, buffer: int, key: jax.Array, batch_size: int) -> dict:
-  """`batch_size` transitions drawn uniformly with replacement from buffer `buffer` (static).
+def sample(replay: Replay, buffer, key: jax.Array, batch_size: int) -> dict:
+  """`batch_size` transitions drawn uniformly with replacement from buffer `buffer` (an int
+  or a traced int32).
   An empty buffer returns its zero slots; callers mask the update off until it is ready."""
   idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(replay.size[buffer], 1))
-  return jax.tree.map(lambda x: x[buffer][idx], replay.data)
+  # one gather on (buffer, slot): slicing the buffer out first could copy all of it
+  return jax.tree.map(lambda x: x[buffer, idx], replay.data)
 
 
 def nbytes(replay: Replay) -> int:

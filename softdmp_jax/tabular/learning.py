@@ -35,10 +35,10 @@ import jax.numpy as jnp
 
 from softdmp_jax import operators as ops
 from softdmp_jax.policies import HParams, behaviour_probs, module_update_mask, sample_action
-
-TabularHParams = HParams  # the name the tabular code and its users know
 from softdmp_jax.random import counter_uniforms
 from softdmp_jax.tabular.mdp import TabularMDP
+
+TabularHParams = HParams  # the name the tabular code and its users know
 
 METHODS = ("sql", "softdmp_one", "softdmp_sep")
 

@@ -2,6 +2,7 @@
 the replay buffers, and the smoke maze sweep end to end (sweeps/smoke_maze.toml)."""
 import csv
 import json
+import os
 import subprocess
 import sys
 import time
@@ -244,3 +245,21 @@ def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
   np.testing.assert_allclose(resumed["loss"], full["loss"], rtol=1e-5, atol=1e-9)
   # a finished sweep is not run again
   assert cli.main(["sweep", "smoke_maze", "--out", str(tmp_path), "--resume"]) == 0
+
+
+def test_smoke_sweep_on_4_devices_equals_1_device(tmp_path, smoke):
+  """The grid laid over 4 forced CPU devices (14 agents padded to 16) gives every agent the
+  episodes it has on the device count of this process (1 or the cores)."""
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+  cmd = [sys.executable, "-m", "softdmp_jax.cli", "sweep", "smoke_maze", "--out", str(tmp_path),
+         "--no-progress"]
+  res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+  assert res.returncode == 0, res.stderr[-2000:]
+  assert "4 device(s)" in res.stdout
+  four, one = np.load(tmp_path / "smoke_maze" / "agents.npz"), np.load(smoke / "agents.npz")
+  for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
+    np.testing.assert_array_equal(four[k], one[k], err_msg=k)
+  # Not bitwise: XLA's CPU kernels for 4 agents per device and for 7 or 14 round differently,
+  # and 600 SGD updates carry that into the parameters (seen: losses within 0.5%). Over a long
+  # run the trajectories will part; the tabular learner is bitwise (test_tabular_learning).
+  np.testing.assert_allclose(four["loss"], one["loss"], rtol=2e-2, atol=1e-6)

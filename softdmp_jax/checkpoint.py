@@ -53,7 +53,7 @@ class SweepCheckpoints:
 
   def __init__(self, folder: pathlib.Path, cfg: dict):
     self.folder = pathlib.Path(folder).resolve()
-    self.cfg = json.loads(json.dumps(cfg, default=results._jsonable))
+    self.cfg = results.as_json(cfg)
     self._manager = None
 
   @property

@@ -90,7 +90,6 @@ SCHEMAS: dict[str, dict[str, dict[str, Key]]] = {
     },
 }
 
-_POS_INT = lambda x: None if x >= 1 else "must be >= 1"  # noqa: E731
 _NONNEG = lambda x: None if x >= 0 else "must be >= 0"  # noqa: E731
 
 SCHEMAS["maze_learning"] = {
@@ -105,7 +104,7 @@ SCHEMAS["maze_learning"] = {
         "image_height": Key("int", 32, _NONNEG, "camera rows; 0 for no camera"),
         "image_width": Key("int", 32, _NONNEG, "camera columns; 0 for no camera"),
         "lidar_noise": Key("float", 0.0, _NONNEG, "Gaussian sigma (m)"),
-        "max_episode_steps": Key("int", 1000, _POS_INT, "truncation (control steps)"),
+        "max_episode_steps": Key("int", 1000, _positive, "truncation (control steps)"),
         "start_noise_xy": Key("float", 0.2, _NONNEG, "half-width (m) of the start box"),
         "start_noise_heading": Key("float", 0.3, _NONNEG, "heading noise (rad)"),
     },

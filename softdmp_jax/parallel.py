@@ -68,7 +68,6 @@ def sharded(fn: Callable, mesh: Mesh | None = None) -> Callable:
     return jax.tree.map(lambda x: x[:n], out)
 
   run.mapped = mapped  # for ahead-of-time compilation (`compile_sharded`)
-  run.mesh = mesh
   return run
 
 

@@ -158,6 +158,16 @@ def learning_curves(curves: dict[str, dict[str, np.ndarray]], window: int, title
   return fig
 
 
+METHOD_NAMES = {"dqn": "DQN", "sql": "SQL", "dmp": "DMP", "softdmp_one": "softDMP-one",
+                "softdmp_sep": "softDMP-sep"}
+
+
+def method_label(row: dict) -> str:
+  """A summary row's legend: the method's name, with its eta where it has a grid."""
+  name = METHOD_NAMES[row["method"]]
+  return name if row["method"] in ("dqn", "dmp") else f"{name} η={row['eta']}"
+
+
 def method_scatter(rows: list[dict], best: list[dict], title: str):
   """Fig 7 (scatter): average step length against average collisions per episode. Every
   configuration as a small point labelled by its eta; the best eta of each method large,
@@ -174,12 +184,9 @@ def method_scatter(rows: list[dict], best: list[dict], title: str):
       ax.annotate(r["eta"], (r["step_length_mean"], r["collisions_mean"]), fontsize=5,
                   color=c, alpha=0.8, xytext=(2, 2), textcoords="offset points")
   for r in best:
-    name = {"dqn": "DQN", "dmp": "DMP", "sql": "SQL", "softdmp_one": "softDMP-one",
-            "softdmp_sep": "softDMP-sep"}[r["method"]]
-    label = name if r["method"] in ("dqn", "dmp") else f"{name} η={r['eta']}"
     ax.errorbar(r["step_length_mean"], r["collisions_mean"], xerr=r["step_length_seed_std"],
                 yerr=r["collisions_seed_std"], fmt="o", ms=8, capsize=3,
-                color=colors[r["method"]], label=label)
+                color=colors[r["method"]], label=method_label(r))
   ax.set_xlabel("average step length per episode")
   ax.set_ylabel("average collisions per episode")
   ax.grid(alpha=0.3)

@@ -53,6 +53,12 @@ def _jsonable(x):
   return str(x)
 
 
+def as_json(obj):
+  """`obj` as it reads back from its JSON file (tuples become lists, numpy scalars numbers):
+  the form to compare a config with a saved one."""
+  return json.loads(json.dumps(obj, default=_jsonable))
+
+
 def save_npz(path: pathlib.Path, **arrays) -> None:
   buf = io.BytesIO()
   np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})

@@ -39,8 +39,7 @@ def check_inputs(cfg: dict):
 
 
 def _same_config(path: pathlib.Path, cfg: dict) -> bool:
-  return path.is_file() and json.loads(path.read_text()) == json.loads(
-      json.dumps(cfg, default=results._jsonable))
+  return path.is_file() and json.loads(path.read_text()) == results.as_json(cfg)
 
 
 def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: bool = True,

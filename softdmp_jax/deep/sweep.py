@@ -27,8 +27,6 @@ from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
 
 # Methods in the order of the paper's legends; the first three carry an eta grid.
 METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
-METHOD_NAMES = {"dqn": "DQN", "sql": "SQL", "dmp": "DMP", "softdmp_one": "softDMP-one",
-                "softdmp_sep": "softDMP-sep"}
 
 
 def build_env(env_cfg: dict):
@@ -166,7 +164,7 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
            f"{learning['smooth']})")
   figures = []
   if best:
-    fig = plots.learning_curves({_legend(r): curves[r["label"]] for r in best},
+    fig = plots.learning_curves({plots.method_label(r): curves[r["label"]] for r in best},
                                 learning["smooth"], f"{name}: best eta per method, {title}")
     results.save_figure(out_dir / "learning_curves.png", fig)
     plots.plt.close(fig)
@@ -188,11 +186,6 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
   (out_dir / "agents.partial.npz").unlink(missing_ok=True)
   (out_dir / "manifest.partial.json").unlink(missing_ok=True)
   return extra
-
-
-def _legend(row) -> str:
-  name = METHOD_NAMES[row["method"]]
-  return name if row["method"] in ("dqn", "dmp") else f"{name} η={row['eta']}"
 
 
 def summarize(cfg, per_run) -> tuple[list[dict], dict]:

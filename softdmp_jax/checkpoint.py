@@ -13,6 +13,7 @@ import pathlib
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 from softdmp_jax import results
@@ -28,9 +29,12 @@ def _is_key(x) -> bool:
 
 def _to_storable(state) -> dict:
   """The state's leaves by position, typed PRNG keys as their raw uint32 data; empty arrays
-  (mjx.Data has several) are left out, as orbax cannot store them."""
+  (mjx.Data has several) are left out, as orbax cannot store them. In a multi-process run
+  each process stores its own share, which orbax takes only as host (numpy) arrays."""
   leaves = jax.tree.leaves(state)
   raw = [jax.random.key_data(x) if _is_key(x) else x for x in leaves]
+  if jax.process_count() > 1:
+    raw = [np.asarray(x) for x in jax.device_get(raw)]
   return {f"{i:05d}": x for i, x in enumerate(raw) if x.size > 0}
 
 
@@ -59,8 +63,14 @@ class SweepCheckpoints:
   @property
   def manager(self) -> ocp.CheckpointManager:
     if self._manager is None:
+      me = jax.process_index()  # each process checkpoints its own share, alone
+      alone = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me},
+                                                 barrier_sync_key_prefix=f"process{me}")
       self._manager = ocp.CheckpointManager(
-          self.folder, options=ocp.CheckpointManagerOptions(max_to_keep=1, create=True))
+          self.folder, options=ocp.CheckpointManagerOptions(
+              max_to_keep=1, create=True,
+              multiprocessing_options=(alone if jax.process_count() > 1 else
+                                      ocp.options.MultiprocessingOptions())))
     return self._manager
 
   def latest(self) -> int | None:

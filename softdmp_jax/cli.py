@@ -101,6 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
                               formatter_class=argparse.RawDescriptionHelpFormatter)
   p.add_argument("--devices", type=int, default=None,
                  help="CPU only: host devices to expose (default: one per core)")
+  g = p.add_argument_group("several processes (hosts, or one per GPU): softdmp_jax/distributed.py")
+  g.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                 help="address of process 0's coordinator")
+  g.add_argument("--num-processes", type=int, default=None, help="processes in the run")
+  g.add_argument("--process-id", type=int, default=None, help="this process, 0-based")
+  g.add_argument("--distributed", action="store_true",
+                 help="read the three from the cluster's environment (SLURM, Open MPI)")
   sub = p.add_subparsers(dest="command", required=True)
 
   sp = sub.add_parser("list", help="list the shipped sweep configs")
@@ -149,9 +156,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
   args = build_parser().parse_args(argv)
+  from softdmp_jax import distributed
   from softdmp_jax.parallel import use_all_cpu_cores
 
+  try:
+    distributed.check_args(args.coordinator, args.num_processes, args.process_id)
+  except distributed.DistributedError as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
   use_all_cpu_cores(args.devices)  # before JAX starts a backend
+  distributed.initialize(args.coordinator, args.num_processes, args.process_id,
+                         auto=args.distributed)
   return args.fn(args)
 
 

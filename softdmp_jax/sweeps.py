@@ -59,10 +59,16 @@ def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: boo
   results.save_json(out_dir / "config.json", cfg)
   (out_dir / "manifest.json").unlink(missing_ok=True)  # present only once this run finishes
   kind = cfg["experiment"]["kind"]
+  lead = jax.process_index() == 0
+  if kind != "maze_learning" and not lead:
+    log(f"process {jax.process_index()}: {kind} sweeps run whole on process 0")
+    return out_dir
   if kind == "maze_learning":
     from softdmp_jax.deep.sweep import run_maze_learning
 
     extra = run_maze_learning(cfg, task, out_dir, progress, log, resume=resume)
+    if not lead:  # process 0 merges the shards and writes the manifest
+      return out_dir
   else:
     runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[kind]
     extra = runner(cfg, task, out_dir, progress, log)

@@ -263,3 +263,33 @@ def test_smoke_sweep_on_4_devices_equals_1_device(tmp_path, smoke):
   # and 600 SGD updates carry that into the parameters (seen: losses within 0.5%). Over a long
   # run the trajectories will part; the tabular learner is bitwise (test_tabular_learning).
   np.testing.assert_allclose(four["loss"], one["loss"], rtol=2e-2, atol=1e-6)
+
+
+def test_smoke_sweep_over_2_processes_equals_1_process(tmp_path, smoke):
+  """Two CPU processes joined by jax.distributed on a localhost coordinator each train half of
+  the grid (and checkpoint it); process 0 merges the shards into the one-process files."""
+  import socket
+
+  with socket.socket() as s:
+    s.bind(("localhost", 0))
+    port = s.getsockname()[1]
+  env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+  cmd = lambda i: [sys.executable, "-m", "softdmp_jax.cli", "--devices", "1", "--coordinator",
+                   f"localhost:{port}", "--num-processes", "2", "--process-id", str(i), "sweep",
+                   "smoke_maze", "--out", str(tmp_path), "--no-progress"]
+  procs = [subprocess.Popen(cmd(i), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True) for i in range(2)]
+  logs = [p.communicate(timeout=900)[0] for p in procs]
+  for p, log in zip(procs, logs):
+    assert p.returncode == 0, log[-3000:]
+  assert "process 1 of 2: agents 7-13" in logs[1] and "merged the 2 processes" in logs[0]
+  out = tmp_path / "smoke_maze"
+  two, one = np.load(out / "agents.npz"), np.load(smoke / "agents.npz")
+  np.testing.assert_array_equal(two["labels"], one["labels"])
+  for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
+    np.testing.assert_array_equal(two[k], one[k], err_msg=k)
+  np.testing.assert_allclose(two["loss"], one["loss"], rtol=2e-2, atol=1e-6)  # as on 4 devices
+  assert not (out / "shards").exists()  # merged, then removed
+  timing = json.loads((out / "manifest.json").read_text())["timing"]
+  assert timing["processes"] == 2 and timing["agents"] == 14
+  assert (out / "summary.csv").read_text() == (smoke / "summary.csv").read_text()

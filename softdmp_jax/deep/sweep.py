@@ -8,6 +8,7 @@ them, so an interrupted run still shows what it learned.
 """
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import time
@@ -18,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from softdmp_jax import plots, results
+from softdmp_jax import distributed, plots, results
 from softdmp_jax.checkpoint import SweepCheckpoints
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
@@ -70,31 +71,30 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict) -> DeepHParams:
   return stack_hparams(hps)
 
 
-def _save_agents(path, state, n, cfg) -> dict:
-  ep = jax.device_get(state.episodes)
-  ep = {k: np.asarray(getattr(ep, k))[:n] for k in ("length", "collisions", "ret", "success",
-                                                     "count")}
+AGENT_FIELDS = ("labels", "steps", "loss", "replay_added", "length", "collisions", "ret",
+                "success", "count")
+
+
+def _agent_arrays(state, n, labels) -> dict:
+  """Every agent's record as numpy arrays (the first n agents; the rest is padding)."""
   get = lambda x: np.asarray(jax.device_get(x))[:n]
-  results.save_npz(path, labels=np.repeat([r["label"] for r in cfg["run"]],
-                                          cfg["learning"]["seeds"]),
-                   steps=get(state.t), loss=get(state.loss),
-                   replay_added=get(state.replay.added), **ep)
-  return ep
+  ep = state.episodes
+  return {"labels": np.asarray(labels), "steps": get(state.t), "loss": get(state.loss),
+          "replay_added": get(state.replay.added),
+          **{k: get(getattr(ep, k)) for k in ("length", "collisions", "ret", "success",
+                                              "count")}}
 
 
-def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False):
-  learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
-  env = build_env(cfg["env"])
-  runs = cfg["run"]
+def _train(cfg, env, hp, keys, labels, work_dir, progress, log, resume):
+  """Train one batch of agents (the grid, or this process's share of it) in chunks, with
+  checkpoints in work_dir/checkpoint. Returns (agent arrays, timing, interrupted)."""
+  learning = cfg["learning"]
   n_dev = batch_mesh().size
   dcfg = deep_config(learning)
   trainer = make_train(env, dcfg)
-  seed_keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.key(learning["seed"]), j))(
-      jnp.arange(seeds))  # seed j: the same key in every configuration
-  hp = grid_hparams(runs, seeds, learning)
-  (hp, keys), n = pad_batch((hp, jnp.tile(seed_keys, len(runs))), n_dev)
-  log(f"maze learning on {layout.name}: {len(runs)} configurations x {seeds} seeds = {n} "
-      f"agents in one program, {learning['n_steps']} control steps each, {n_dev} device(s)")
+  (hp, keys), n = pad_batch((hp, keys), n_dev)
+  log(f"  {n} agents in one program, {learning['n_steps']} control steps each, {n_dev} "
+      f"device(s)")
   init, chunk = sharded(trainer.init), sharded(trainer.chunk)
   t = time.perf_counter()
   with ThreadPoolExecutor(2) as pool:  # XLA compiles on host threads: overlap the two
@@ -109,7 +109,7 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
   mem = rb.nbytes(state.replay) / len(hp.epsilon)
   log(f"  compiled in {compile_s:.1f} s; replay {mem / 1e6:.1f} MB per agent")
   every = learning["checkpoint_every"]
-  ckpt = SweepCheckpoints(out_dir / "checkpoint", cfg)
+  ckpt = SweepCheckpoints(work_dir / "checkpoint", cfg)
   start = 0
   if resume and ckpt.latest() is not None:
     start, state = ckpt.restore(state)
@@ -139,21 +139,96 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
   finally:
     ckpt.close()
   steps_done = int(np.asarray(jax.device_get(state.t))[0])
-  ep = _save_agents(out_dir / ("agents.partial.npz" if interrupted else "agents.npz"), state, n,
-                    cfg)
   run_s = sum(chunk_s)
   timing = {"agents": n, "compile_s": round(compile_s, 2), "init_s": round(init_s, 2),
             "run_s": round(run_s, 2), "steps_done": steps_done,
             "agent_steps_per_s": round(n * steps_done / run_s, 1) if run_s else None,
             "batched_step_ms": round(1e3 * run_s / steps_done, 3) if steps_done else None,
             "replay_bytes_per_agent": int(mem), "resumed_from_chunk": start,
-            "checkpoint_s": round(save_s, 2)}
+            "checkpoint_s": round(save_s, 2), "newest_checkpoint": ckpt.latest() or 0}
   if steps_done:
     log(f"  {steps_done} steps x {n} agents in {run_s:.1f} s "
         f"({timing['agent_steps_per_s']:.0f} agent-steps/s, {timing['batched_step_ms']:.2f} "
         f"ms per batched step)")
-  per_run = {i: {k: v[i * seeds:(i + 1) * seeds] for k, v in ep.items()}
-             for i in range(len(runs))}
+  return _agent_arrays(state, n, labels), timing, interrupted
+
+
+def _load_shards(shard_root, count) -> tuple[dict, dict]:
+  """The processes' agent arrays concatenated in process order, and their timings merged."""
+  parts = [np.load(shard_root / f"process{i:03d}" / "agents.npz") for i in range(count)]
+  agents = {k: np.concatenate([p[k] for p in parts]) for k in AGENT_FIELDS}
+  each = [json.loads((shard_root / f"process{i:03d}" / "timing.json").read_text())["timing"]
+          for i in range(count)]
+  wall = max(t["run_s"] for t in each)
+  timing = {"processes": count, "agents": sum(t["agents"] for t in each),
+            "compile_s": max(t["compile_s"] for t in each), "run_s": wall,
+            "steps_done": min(t["steps_done"] for t in each),
+            "agent_steps_per_s": round(sum(t["agents"] * t["steps_done"] for t in each) / wall,
+                                       1) if wall else None,
+            "batched_step_ms": max(t["batched_step_ms"] or 0 for t in each),
+            "replay_bytes_per_agent": each[0]["replay_bytes_per_agent"],
+            "checkpoint_s": max(t["checkpoint_s"] for t in each), "per_process": each}
+  return agents, timing
+
+
+def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False):
+  learning, seeds, runs = cfg["learning"], cfg["learning"]["seeds"], cfg["run"]
+  env = build_env(cfg["env"])
+  seed_keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.key(learning["seed"]), j))(
+      jnp.arange(seeds))  # seed j: the same key in every configuration
+  hp, keys = grid_hparams(runs, seeds, learning), jnp.tile(seed_keys, len(runs))
+  labels = np.repeat([r["label"] for r in runs], seeds)
+  total, procs, me = len(labels), jax.process_count(), jax.process_index()
+  log(f"maze learning on {layout.name}: {len(runs)} configurations x {seeds} seeds = {total} "
+      f"agents")
+  if procs == 1:
+    agents, timing, interrupted = _train(cfg, env, hp, keys, labels, out_dir, progress, log,
+                                         resume)
+  else:  # this process's share of the grid, written under shards/; process 0 merges
+    part = distributed.share(total)
+    work = out_dir / "shards" / f"process{me:03d}"
+    log(f"  process {me} of {procs}: agents {part.start}-{part.stop - 1}")
+    finished = work / "timing.json"
+    if resume and finished.is_file() and json.loads(finished.read_text())["config"] == \
+        results.as_json(cfg):
+      log(f"  {work}: this share already finished; not rerun")
+      interrupted = False
+    else:
+      sub = jax.tree.map(lambda x: x[part], (hp, keys))
+      agents, timing, interrupted = _train(cfg, env, *sub, labels[part], work, progress, log,
+                                           resume)
+      if not interrupted:
+        results.save_npz(work / "agents.npz", **agents)
+        results.save_json(finished, {"config": cfg, "timing": timing})
+        shutil.rmtree(work / "checkpoint", ignore_errors=True)
+    if interrupted:
+      results.save_npz(work / "agents.partial.npz", **agents)
+      log(f"  process {me} interrupted at step {timing['steps_done']}; resume every process "
+          f"with --resume (newest checkpoint: chunk {timing['newest_checkpoint']})")
+      raise KeyboardInterrupt
+    distributed.barrier(f"softdmp-{cfg['experiment']['name']}-shards")
+    if me != 0:
+      return None
+    agents, timing = _load_shards(out_dir / "shards", procs)
+    log(f"  merged the {procs} processes' shards: {timing['agents']} agents")
+  extra = _report(cfg, layout, out_dir, agents, timing, interrupted, log)
+  if interrupted:
+    raise KeyboardInterrupt
+  shutil.rmtree(out_dir / "checkpoint", ignore_errors=True)  # the results are complete
+  shutil.rmtree(out_dir / "shards", ignore_errors=True)
+  (out_dir / "agents.partial.npz").unlink(missing_ok=True)
+  (out_dir / "manifest.partial.json").unlink(missing_ok=True)
+  return extra
+
+
+def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
+  """agents.npz, summary.csv and the figures from every agent's episodes."""
+  learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
+  results.save_npz(out_dir / ("agents.partial.npz" if interrupted else "agents.npz"), **agents)
+  steps_done = timing["steps_done"]
+  per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds]
+                 for k in ("length", "collisions", "ret", "success", "count")}
+             for i in range(len(cfg["run"]))}
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
   best = best_per_method(rows)
@@ -175,16 +250,13 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
     figures = ["learning_curves.png", "scatter.png"]
   log(f"  wrote {out_dir}/ (summary.csv, {'agents.partial.npz' if interrupted else 'agents.npz'}"
       f"{', ' + ', '.join(figures) if figures else ''})")
-  extra = {"agent_steps": n * steps_done, "timing": timing, "interrupted": interrupted,
-           "best": {r["method"]: r["label"] for r in best}, "figures": figures}
+  extra = {"agent_steps": timing["agents"] * steps_done, "timing": timing,
+           "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
+           "figures": figures}
   if interrupted:
     results.save_json(out_dir / "manifest.partial.json", extra)
     log(f"  resume with: softdmp sweep ... --resume (newest checkpoint: chunk "
-        f"{ckpt.latest() or 0})")
-    raise KeyboardInterrupt
-  shutil.rmtree(out_dir / "checkpoint", ignore_errors=True)  # the results are complete
-  (out_dir / "agents.partial.npz").unlink(missing_ok=True)
-  (out_dir / "manifest.partial.json").unlink(missing_ok=True)
+        f"{timing['newest_checkpoint']})")
   return extra
 
 

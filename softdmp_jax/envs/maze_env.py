@@ -118,7 +118,8 @@ class MazeEnv:
     self.layout = layout
     self.options = options
     self.mj_model = mujoco.MjModel.from_xml_string(scene_mjcf(layout, options.timestep))
-    self.mjx_model = mjx.put_model(self.mj_model)
+    # this process's device: in a multi-process run jax.devices()[0] may be another's
+    self.mjx_model = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
     self.num_actions = len(options.angular_velocities)
     self.lidar_angles = np.linspace(0.0, 2 * np.pi, options.n_beams, endpoint=False,
                                     dtype=np.float32)

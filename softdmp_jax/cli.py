@@ -6,6 +6,7 @@
   softdmp render umaze [--rollout 500]
   softdmp bench env [--quick]
   softdmp bench agents [--quick] [--agents 85]
+  softdmp --coordinator HOST:PORT --num-processes N --process-id I sweep umaze  (or --distributed)
 """
 from __future__ import annotations
 

@@ -103,3 +103,25 @@ def test_learning_sweep_small(tmp_path):
   assert (out / "groups" / "sql.npz").is_file() and (out / "groups" / "softdmp_sep.npz").is_file()
   group = np.load(out / "groups" / "sql.npz")
   assert group["q"].shape[0] == 4 and np.all(group["steps"] == 1000)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--coordinator", "localhost:1234"], "go together"),
+    (["--coordinator", "localhost", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
+    (["--coordinator", "h:99999", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
+    (["--coordinator", "h:1234", "--num-processes", "0", "--process-id", "0"], ">= 1"),
+    (["--coordinator", "h:1234", "--num-processes", "2", "--process-id", "2"], "[0, 2)"),
+])
+def test_multi_process_flags_are_checked_before_jax_starts(flags, message, capsys):
+  assert cli.main(flags + ["list"]) == 2
+  assert message in capsys.readouterr().err
+
+
+def test_process_shares_cover_the_grid_once():
+  from softdmp_jax.distributed import share
+
+  for n, p in [(85, 2), (85, 8), (14, 4), (3, 4)]:
+    idx = [i for k in range(p) for i in range(n)[share(n, k, p)]]
+    assert idx == list(range(n))
+    sizes = [len(range(n)[share(n, k, p)]) for k in range(p)]
+    assert max(sizes) - min(sizes) <= 1

@@ -161,7 +161,8 @@ def main(argv=None) -> int:
   from softdmp_jax.parallel import use_all_cpu_cores
 
   try:
-    distributed.check_args(args.coordinator, args.num_processes, args.process_id)
+    distributed.check_args(args.coordinator, args.num_processes, args.process_id,
+                           args.distributed)
   except distributed.DistributedError as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2

@@ -23,10 +23,13 @@ class DistributedError(ValueError):
 
 
 def check_args(coordinator: str | None, num_processes: int | None,
-               process_id: int | None) -> None:
+               process_id: int | None, auto: bool = False) -> None:
   """All three of coordinator ("host:port"), num_processes (>= 1) and process_id (in
-  [0, num_processes)) or none of them."""
+  [0, num_processes)), or none of them (auto: the cluster gives them)."""
   given = [a is not None for a in (coordinator, num_processes, process_id)]
+  if auto and any(given):
+    raise DistributedError("--distributed reads the coordinator, process count and id from the "
+                           "cluster; give either it or the three flags")
   if not any(given):
     return
   if not all(given):
@@ -46,7 +49,7 @@ def initialize(coordinator: str | None = None, num_processes: int | None = None,
   """Join a multi-process run; a no-op without arguments. Call before any computation.
 
   auto: let JAX read the cluster's environment (SLURM's, Open MPI's, ...)."""
-  check_args(coordinator, num_processes, process_id)
+  check_args(coordinator, num_processes, process_id, auto)
   if coordinator is None and not auto:
     return
   if auto:

@@ -54,15 +54,15 @@ def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: boo
                                                                        cfg):
     log(f"{out_dir}: already finished with this config; nothing to resume")
     return out_dir
-  started = dt.datetime.now(dt.timezone.utc)
-  t0 = time.perf_counter()
-  results.save_json(out_dir / "config.json", cfg)
-  (out_dir / "manifest.json").unlink(missing_ok=True)  # present only once this run finishes
   kind = cfg["experiment"]["kind"]
   lead = jax.process_index() == 0
   if kind != "maze_learning" and not lead:
     log(f"process {jax.process_index()}: {kind} sweeps run whole on process 0")
     return out_dir
+  started = dt.datetime.now(dt.timezone.utc)
+  t0 = time.perf_counter()
+  results.save_json(out_dir / "config.json", cfg)
+  (out_dir / "manifest.json").unlink(missing_ok=True)  # present only once this run finishes
   if kind == "maze_learning":
     from softdmp_jax.deep.sweep import run_maze_learning
 

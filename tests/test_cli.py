@@ -111,6 +111,7 @@ def test_learning_sweep_small(tmp_path):
     (["--coordinator", "h:99999", "--num-processes", "2", "--process-id", "0"], "HOST:PORT"),
     (["--coordinator", "h:1234", "--num-processes", "0", "--process-id", "0"], ">= 1"),
     (["--coordinator", "h:1234", "--num-processes", "2", "--process-id", "2"], "[0, 2)"),
+    (["--distributed", "--process-id", "1"], "either it or the three"),
 ])
 def test_multi_process_flags_are_checked_before_jax_starts(flags, message, capsys):
   assert cli.main(flags + ["list"]) == 2

@@ -9,6 +9,7 @@ it; resuming with a different config is refused.
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 
 import jax
@@ -29,12 +30,9 @@ def _is_key(x) -> bool:
 
 def _to_storable(state) -> dict:
   """The state's leaves by position, typed PRNG keys as their raw uint32 data; empty arrays
-  (mjx.Data has several) are left out, as orbax cannot store them. In a multi-process run
-  each process stores its own share, which orbax takes only as host (numpy) arrays."""
+  (mjx.Data has several) are left out, as orbax cannot store them."""
   leaves = jax.tree.leaves(state)
   raw = [jax.random.key_data(x) if _is_key(x) else x for x in leaves]
-  if jax.process_count() > 1:
-    raw = [np.asarray(x) for x in jax.device_get(raw)]
   return {f"{i:05d}": x for i, x in enumerate(raw) if x.size > 0}
 
 
@@ -63,26 +61,45 @@ class SweepCheckpoints:
   @property
   def manager(self) -> ocp.CheckpointManager:
     if self._manager is None:
-      me = jax.process_index()  # each process checkpoints its own share, alone
-      alone = ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me},
-                                                 barrier_sync_key_prefix=f"process{me}")
       self._manager = ocp.CheckpointManager(
-          self.folder, options=ocp.CheckpointManagerOptions(
-              max_to_keep=1, create=True,
-              multiprocessing_options=(alone if jax.process_count() > 1 else
-                                      ocp.options.MultiprocessingOptions())))
+          self.folder, options=ocp.CheckpointManagerOptions(max_to_keep=1, create=True))
     return self._manager
+
+  @property
+  def _own_files(self) -> bool:
+    """In a multi-process run each process checkpoints its own share of the grid, alone.
+    Orbax checkpoints one global state with every process taking part (it refuses
+    process-local arrays and writes numpy arrays from process 0 only), so there each process
+    writes a plain .npz, to a temporary name renamed into place."""
+    return jax.process_count() > 1
+
+  def _npz(self, step: int) -> pathlib.Path:
+    return self.folder / f"chunk{step:06d}.npz"
 
   def latest(self) -> int | None:
     """Chunks done in the newest complete checkpoint, or None."""
     if not self.folder.is_dir():
       return None
+    if self._own_files:
+      steps = [int(p.stem[5:]) for p in self.folder.glob("chunk*.npz")]
+      return max(steps) if steps else None
     return self.manager.latest_step()
 
   def save(self, chunks_done: int, state) -> None:
     cfg_path = self.folder / "config.json"
     if not cfg_path.is_file():
       results.save_json(cfg_path, self.cfg)
+    if self._own_files:
+      old = self.latest()
+      tmp = self.folder / f".chunk{chunks_done:06d}.npz.tmp"
+      with open(tmp, "wb") as f:
+        np.savez(f, **jax.device_get(_to_storable(state)))
+        f.flush()
+        os.fsync(f.fileno())
+      os.replace(tmp, self._npz(chunks_done))
+      if old is not None and old != chunks_done:
+        self._npz(old).unlink(missing_ok=True)
+      return
     self.manager.save(chunks_done, args=ocp.args.StandardSave(_to_storable(state)))
     self.manager.wait_until_finished()
 
@@ -96,7 +113,12 @@ class SweepCheckpoints:
       diff = sorted(k for k in set(saved) | set(self.cfg) if saved.get(k) != self.cfg.get(k))
       raise CheckpointError(f"{self.folder}: saved with another config (sections differing: "
                             f"{', '.join(diff)}); rerun without --resume to start over")
-    stored = self.manager.restore(step, args=ocp.args.StandardRestore(_to_storable(like)))
+    if self._own_files:
+      like_stored = _to_storable(like)
+      with np.load(self._npz(step)) as f:
+        stored = {k: jax.device_put(f[k], like_stored[k].sharding) for k in f.files}
+    else:
+      stored = self.manager.restore(step, args=ocp.args.StandardRestore(_to_storable(like)))
     return step, _from_storable(stored, like)
 
   def close(self) -> None:

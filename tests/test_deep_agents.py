@@ -265,31 +265,66 @@ def test_smoke_sweep_on_4_devices_equals_1_device(tmp_path, smoke):
   np.testing.assert_allclose(four["loss"], one["loss"], rtol=2e-2, atol=1e-6)
 
 
-def test_smoke_sweep_over_2_processes_equals_1_process(tmp_path, smoke):
-  """Two CPU processes joined by jax.distributed on a localhost coordinator each train half of
-  the grid (and checkpoint it); process 0 merges the shards into the one-process files."""
+def _free_port() -> int:
   import socket
 
   with socket.socket() as s:
     s.bind(("localhost", 0))
-    port = s.getsockname()[1]
+    return s.getsockname()[1]
+
+
+def _wait_for(path, proc, what, timeout=600):
+  deadline = time.time() + timeout
+  while not path.exists() and proc.poll() is None:
+    assert time.time() < deadline, f"no {what} appeared"
+    time.sleep(0.1)
+
+
+def test_2_processes_killed_then_resumed_equal_1_process(tmp_path, smoke):
+  """Two CPU processes joined by jax.distributed (localhost coordinator) each train half of
+  the grid. Process 1 is killed with SIGKILL after its first checkpoint, process 0 once its
+  share is finished; resumed, process 0 keeps its finished share, process 1 continues from its
+  checkpoint, and process 0 merges the shards into the files of the one-process run."""
   env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-  cmd = lambda i: [sys.executable, "-m", "softdmp_jax.cli", "--devices", "1", "--coordinator",
-                   f"localhost:{port}", "--num-processes", "2", "--process-id", str(i), "sweep",
-                   "smoke_maze", "--out", str(tmp_path), "--no-progress"]
-  procs = [subprocess.Popen(cmd(i), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True) for i in range(2)]
+  shards = tmp_path / "smoke_maze" / "shards"
+
+  def start(port, *extra):
+    cmd = lambda i: [sys.executable, "-m", "softdmp_jax.cli", "--devices", "1", "--coordinator",
+                     f"localhost:{port}", "--num-processes", "2", "--process-id", str(i),
+                     "sweep", "smoke_maze", "--out", str(tmp_path), "--no-progress", *extra]
+    return [subprocess.Popen(cmd(i), env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True) for i in range(2)]
+
+  p0, p1 = start(_free_port())
+  try:
+    # a multi-process run's checkpoints are per-process .npz files (softdmp_jax/checkpoint.py)
+    _wait_for(shards / "process001" / "checkpoint" / "chunk000001.npz", p1,
+              "checkpoint of process 1")
+    assert p1.poll() is None, "process 1 finished before it could be killed"
+    p1.kill()
+    _wait_for(shards / "process000" / "timing.json", p0, "finished share of process 0")
+  finally:
+    for p in (p0, p1):
+      p.kill()
+      p.communicate()
+  assert (shards / "process000" / "timing.json").is_file()
+  assert not (shards / "process001" / "timing.json").exists()
+  assert not (tmp_path / "smoke_maze" / "agents.npz").exists()
+
+  procs = start(_free_port(), "--resume")
   logs = [p.communicate(timeout=900)[0] for p in procs]
   for p, log in zip(procs, logs):
     assert p.returncode == 0, log[-3000:]
-  assert "process 1 of 2: agents 7-13" in logs[1] and "merged the 2 processes" in logs[0]
+  assert "this share already finished; not rerun" in logs[0]
+  assert "process 1 of 2: agents 7-13" in logs[1] and "resumed from the checkpoint" in logs[1]
+  assert "merged the 2 processes" in logs[0]
   out = tmp_path / "smoke_maze"
   two, one = np.load(out / "agents.npz"), np.load(smoke / "agents.npz")
   np.testing.assert_array_equal(two["labels"], one["labels"])
   for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
     np.testing.assert_array_equal(two[k], one[k], err_msg=k)
   np.testing.assert_allclose(two["loss"], one["loss"], rtol=2e-2, atol=1e-6)  # as on 4 devices
-  assert not (out / "shards").exists()  # merged, then removed
+  assert not shards.exists()  # merged, then removed
   timing = json.loads((out / "manifest.json").read_text())["timing"]
   assert timing["processes"] == 2 and timing["agents"] == 14
   assert (out / "summary.csv").read_text() == (smoke / "summary.csv").read_text()

@@ -9,7 +9,6 @@ it; resuming with a different config is refused.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 
 import jax
@@ -91,12 +90,8 @@ class SweepCheckpoints:
       results.save_json(cfg_path, self.cfg)
     if self._own_files:
       old = self.latest()
-      tmp = self.folder / f".chunk{chunks_done:06d}.npz.tmp"
-      with open(tmp, "wb") as f:
+      with results.atomic_file(self._npz(chunks_done), sync=True) as f:
         np.savez(f, **jax.device_get(_to_storable(state)))
-        f.flush()
-        os.fsync(f.fileno())
-      os.replace(tmp, self._npz(chunks_done))
       if old is not None and old != chunks_done:
         self._npz(old).unlink(missing_ok=True)
       return
@@ -113,12 +108,12 @@ class SweepCheckpoints:
       diff = sorted(k for k in set(saved) | set(self.cfg) if saved.get(k) != self.cfg.get(k))
       raise CheckpointError(f"{self.folder}: saved with another config (sections differing: "
                             f"{', '.join(diff)}); rerun without --resume to start over")
+    like_stored = _to_storable(like)
     if self._own_files:
-      like_stored = _to_storable(like)
       with np.load(self._npz(step)) as f:
         stored = {k: jax.device_put(f[k], like_stored[k].sharding) for k in f.files}
     else:
-      stored = self.manager.restore(step, args=ocp.args.StandardRestore(_to_storable(like)))
+      stored = self.manager.restore(step, args=ocp.args.StandardRestore(like_stored))
     return step, _from_storable(stored, like)
 
   def close(self) -> None:

@@ -160,15 +160,13 @@ def main(argv=None) -> int:
   from softdmp_jax import distributed
   from softdmp_jax.parallel import use_all_cpu_cores
 
-  try:
-    distributed.check_args(args.coordinator, args.num_processes, args.process_id,
-                           args.distributed)
+  use_all_cpu_cores(args.devices)  # before JAX starts a backend
+  try:  # checks the flags before JAX starts
+    distributed.initialize(args.coordinator, args.num_processes, args.process_id,
+                           auto=args.distributed)
   except distributed.DistributedError as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
-  use_all_cpu_cores(args.devices)  # before JAX starts a backend
-  distributed.initialize(args.coordinator, args.num_processes, args.process_id,
-                         auto=args.distributed)
   return args.fn(args)
 
 

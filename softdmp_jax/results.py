@@ -5,6 +5,7 @@ sweep never leaves a half-written result, and finished parts stay on disk.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import datetime as dt
 import importlib.metadata
@@ -27,18 +28,30 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-def atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
+@contextlib.contextmanager
+def atomic_file(path: pathlib.Path, sync: bool = False):
+  """A binary file to write `path` through: written under a temporary name and renamed into
+  place when the block ends (removed if it raises). sync: flush to disk before the rename."""
+  path = pathlib.Path(path)
   path.parent.mkdir(parents=True, exist_ok=True)
   fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
   try:
     with os.fdopen(fd, "wb") as f:
-      f.write(data)
+      yield f
+      if sync:
+        f.flush()
+        os.fsync(f.fileno())
     os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; results are ordinary files
     os.replace(tmp, path)
   except BaseException:
     if os.path.exists(tmp):
       os.unlink(tmp)
     raise
+
+
+def atomic_write_bytes(path: pathlib.Path, data: bytes) -> None:
+  with atomic_file(path) as f:
+    f.write(data)
 
 
 def save_json(path: pathlib.Path, obj) -> None:
@@ -57,6 +70,11 @@ def as_json(obj):
   """`obj` as it reads back from its JSON file (tuples become lists, numpy scalars numbers):
   the form to compare a config with a saved one."""
   return json.loads(json.dumps(obj, default=_jsonable))
+
+
+def same_config(path: pathlib.Path, cfg: dict) -> bool:
+  """Whether the config saved at `path` (a config.json) is `cfg`."""
+  return path.is_file() and json.loads(path.read_text()) == as_json(cfg)
 
 
 def save_npz(path: pathlib.Path, **arrays) -> None:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import datetime as dt
-import json
 import math
 import pathlib
 import time
@@ -38,10 +37,6 @@ def check_inputs(cfg: dict):
   return build_mdp(cfg["mdp"])
 
 
-def _same_config(path: pathlib.Path, cfg: dict) -> bool:
-  return path.is_file() and json.loads(path.read_text()) == results.as_json(cfg)
-
-
 def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: bool = True,
               log=print, resume: bool = False) -> pathlib.Path:
   """Run a resolved config; returns the results folder results/NAME/.
@@ -50,8 +45,8 @@ def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: boo
   sweep continues from its newest checkpoint (tabular sweeps take seconds and rerun)."""
   out_dir = pathlib.Path(out_root) / cfg["experiment"]["name"]
   task = check_inputs(cfg)
-  if resume and (out_dir / "manifest.json").is_file() and _same_config(out_dir / "config.json",
-                                                                       cfg):
+  if resume and (out_dir / "manifest.json").is_file() and results.same_config(
+      out_dir / "config.json", cfg):
     log(f"{out_dir}: already finished with this config; nothing to resume")
     return out_dir
   kind = cfg["experiment"]["kind"]

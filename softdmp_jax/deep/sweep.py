@@ -71,8 +71,8 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict) -> DeepHParams:
   return stack_hparams(hps)
 
 
-AGENT_FIELDS = ("labels", "steps", "loss", "replay_added", "length", "collisions", "ret",
-                "success", "count")
+EPISODE_FIELDS = ("length", "collisions", "ret", "success", "count")
+AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS
 
 
 def _agent_arrays(state, n, labels) -> dict:
@@ -81,8 +81,7 @@ def _agent_arrays(state, n, labels) -> dict:
   ep = state.episodes
   return {"labels": np.asarray(labels), "steps": get(state.t), "loss": get(state.loss),
           "replay_added": get(state.replay.added),
-          **{k: get(getattr(ep, k)) for k in ("length", "collisions", "ret", "success",
-                                              "count")}}
+          **{k: get(getattr(ep, k)) for k in EPISODE_FIELDS}}
 
 
 def _train(cfg, env, hp, keys, labels, work_dir, progress, log, resume):
@@ -153,11 +152,16 @@ def _train(cfg, env, hp, keys, labels, work_dir, progress, log, resume):
   return _agent_arrays(state, n, labels), timing, interrupted
 
 
-def _load_shards(shard_root, count) -> tuple[dict, dict]:
+def _shard_dir(out_dir, process: int):
+  """Where process `process` of a multi-process sweep keeps its share."""
+  return out_dir / "shards" / f"process{process:03d}"
+
+
+def _load_shards(out_dir, count) -> tuple[dict, dict]:
   """The processes' agent arrays concatenated in process order, and their timings merged."""
-  parts = [np.load(shard_root / f"process{i:03d}" / "agents.npz") for i in range(count)]
+  parts = [np.load(_shard_dir(out_dir, i) / "agents.npz") for i in range(count)]
   agents = {k: np.concatenate([p[k] for p in parts]) for k in AGENT_FIELDS}
-  each = [json.loads((shard_root / f"process{i:03d}" / "timing.json").read_text())["timing"]
+  each = [json.loads((_shard_dir(out_dir, i) / "timing.json").read_text())
           for i in range(count)]
   wall = max(t["run_s"] for t in each)
   timing = {"processes": count, "agents": sum(t["agents"] for t in each),
@@ -186,11 +190,10 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
                                          resume)
   else:  # this process's share of the grid, written under shards/; process 0 merges
     part = distributed.share(total)
-    work = out_dir / "shards" / f"process{me:03d}"
+    work = _shard_dir(out_dir, me)
     log(f"  process {me} of {procs}: agents {part.start}-{part.stop - 1}")
-    finished = work / "timing.json"
-    if resume and finished.is_file() and json.loads(finished.read_text())["config"] == \
-        results.as_json(cfg):
+    finished = work / "timing.json"  # written last: the share is complete
+    if resume and finished.is_file() and results.same_config(work / "config.json", cfg):
       log(f"  {work}: this share already finished; not rerun")
       interrupted = False
     else:
@@ -199,7 +202,8 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
                                            resume)
       if not interrupted:
         results.save_npz(work / "agents.npz", **agents)
-        results.save_json(finished, {"config": cfg, "timing": timing})
+        results.save_json(work / "config.json", cfg)
+        results.save_json(finished, timing)
         shutil.rmtree(work / "checkpoint", ignore_errors=True)
     if interrupted:
       results.save_npz(work / "agents.partial.npz", **agents)
@@ -209,7 +213,7 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
     distributed.barrier(f"softdmp-{cfg['experiment']['name']}-shards")
     if me != 0:
       return None
-    agents, timing = _load_shards(out_dir / "shards", procs)
+    agents, timing = _load_shards(out_dir, procs)
     log(f"  merged the {procs} processes' shards: {timing['agents']} agents")
   extra = _report(cfg, layout, out_dir, agents, timing, interrupted, log)
   if interrupted:
@@ -226,8 +230,7 @@ def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   results.save_npz(out_dir / ("agents.partial.npz" if interrupted else "agents.npz"), **agents)
   steps_done = timing["steps_done"]
-  per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds]
-                 for k in ("length", "collisions", "ret", "success", "count")}
+  per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds] for k in EPISODE_FIELDS}
              for i in range(len(cfg["run"]))}
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)

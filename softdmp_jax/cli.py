@@ -149,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
                   help="env: also measure how often a random walk finds the goal")
   sp.add_argument("--walkers", type=int, default=256, help="env: random-walk episodes per maze")
   sp.add_argument("--agents", type=int, default=None, help="agents: batch of agents")
+  sp.add_argument("--conv", nargs="+", default=["patches"], choices=["patches", "lax"],
+                  help="agents: convolution implementations to time, the first reported")
   sp.add_argument("--grid-steps", type=int, default=100_000,
                   help="agents: steps per agent of the full-grid estimate")
   sp.set_defaults(fn=_cmd_bench)

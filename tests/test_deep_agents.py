@@ -328,3 +328,17 @@ def test_2_processes_killed_then_resumed_equal_1_process(tmp_path, smoke):
   timing = json.loads((out / "manifest.json").read_text())["timing"]
   assert timing["processes"] == 2 and timing["agents"] == 14
   assert (out / "summary.csv").read_text() == (smoke / "summary.csv").read_text()
+
+
+@pytest.mark.parametrize("shape,stride", [((32, 32), 2), ((7, 5), 2), ((6, 6), 1)])
+def test_patch_conv_equals_flax_conv(shape, stride):
+  """The networks' patch-matmul convolution equals nn.Conv (SAME padding, odd sizes too)
+  with the same parameters, to float32 rounding."""
+  import flax.linen as nn
+  from softdmp_jax.deep.networks import PatchConv
+  x = jax.random.uniform(jax.random.key(0), (2,) + shape + (3,))
+  ours = PatchConv(5, 3, stride)
+  params = ours.init(jax.random.key(1), x)
+  params = jax.tree.map(lambda p: p + 0.1, params)  # a nonzero bias too
+  ref = nn.Conv(5, (3, 3), strides=(stride, stride), padding="SAME")
+  np.testing.assert_allclose(ours.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-6)

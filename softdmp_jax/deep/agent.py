@@ -41,7 +41,7 @@ import optax
 
 from softdmp_jax import operators as ops
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.networks import FusionQNet
+from softdmp_jax.deep.networks import CONVS, FusionQNet
 from softdmp_jax.policies import HParams, behaviour_probs, module_update_mask, sample_action
 
 KINDS = ("sql", "softdmp_one", "softdmp_sep")
@@ -77,7 +77,9 @@ class DeepConfig:
   linear epsilon decay. optimizer: the update direction ("sgd", "adam" or "rmsprop") after
   clipping the gradient to max_grad_norm; the step is the agent's alpha times it. huber_delta:
   the Huber loss's threshold. max_episodes: episodes recorded per agent (later ones are
-  counted, not stored). conv_features, hidden: network sizes.
+  counted, not stored). conv_features, hidden: network sizes. conv: how the network's
+  convolutions are computed, "patches" (batched matmuls, fast under the grid's vmap on a GPU)
+  or "lax" (`lax.conv`, kept as the benchmark's baseline); the two give the same function.
   """
 
   n_steps: int = 100_000
@@ -94,8 +96,11 @@ class DeepConfig:
   max_episodes: int = 1_000
   conv_features: tuple = (16, 16)
   hidden: int = 256
+  conv: str = "patches"
 
   def __post_init__(self):
+    if self.conv not in CONVS:
+      raise ValueError(f"unknown conv {self.conv!r}; choose one of {CONVS}")
     if self.optimizer not in OPTIMIZERS:
       raise ValueError(f"unknown optimizer {self.optimizer!r}; choose one of {OPTIMIZERS}")
     for name in ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
@@ -195,7 +200,8 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
   if not env.options.final_obs:
     raise ValueError("make_train needs an env made with final_obs=True")
   net = FusionQNet(num_actions=env.num_actions, lidar_scale=env.options.lidar_max,
-                   conv_features=tuple(config.conv_features), hidden=config.hidden)
+                   conv_features=tuple(config.conv_features), hidden=config.hidden,
+                   conv=config.conv)
   direction = {"sgd": optax.identity, "adam": optax.scale_by_adam,
                "rmsprop": optax.scale_by_rms}[config.optimizer]()
   tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)

@@ -37,11 +37,11 @@ def grid_like(agents: int) -> DeepHParams:
 
 
 def measure(maze: str, agents: int, steps: int, image: int, beams: int,
-            buffer_size: int) -> dict:
+            buffer_size: int, conv: str = "patches") -> dict:
   env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
                  obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True)
   cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
-                   min_replay=min(64, buffer_size))
+                   min_replay=min(64, buffer_size), conv=conv)
   trainer = make_train(env, cfg)
   hp = grid_like(agents)
   keys = jax.random.split(jax.random.key(0), agents)
@@ -60,7 +60,7 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
   run_s = time.perf_counter() - t
   rate = agents * steps / run_s
   return {"maze": maze, "agents": agents, "steps": steps, "image": image, "beams": beams,
-          "buffer_size": buffer_size, "init_s": init_s, "compile_s": compile_s,
+          "buffer_size": buffer_size, "conv": conv, "init_s": init_s, "compile_s": compile_s,
           "run_s": run_s, "agent_steps_per_s": rate, "step_ms": 1e3 * run_s / steps,
           "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
           "vs_gazebo": rate * GAZEBO_STEP_S}
@@ -77,14 +77,21 @@ def main(args) -> int:
   buffer_size = 256 if quick else 10_000
   print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: "
         f"{args.maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} beams")
-  r = measure(args.maze, agents, steps, image, beams, buffer_size)
-  grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
-  r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
-  print(f"  {r['agent_steps_per_s']:.0f} agent-steps/s ({r['step_ms']:.2f} ms per batched "
-        f"step; {r['vs_gazebo']:.0f}x one real-time Gazebo robot), compile {r['compile_s']:.1f} "
-        f"s, replay {r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent")
-  print(f"  a grid of {agents} agents x {args.grid_steps} steps: about {grid_s / 60:.1f} min")
-  report = {"date": f"{started:%Y-%m-%d}", "device": info, "rows": [r]}
+  rows = []
+  for conv in args.conv:  # the first is the one reported; the others are baselines
+    r = measure(args.maze, agents, steps, image, beams, buffer_size, conv)
+    grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
+    r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
+    ratio = f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x slower than " \
+        f"{rows[0]['conv']}" if rows else ""
+    print(f"  conv={conv}: {r['agent_steps_per_s']:.0f} agent-steps/s ({r['step_ms']:.2f} ms "
+          f"per batched step; {r['vs_gazebo']:.0f}x one real-time Gazebo robot), compile "
+          f"{r['compile_s']:.1f} s, replay {r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent"
+          f"{ratio}", flush=True)
+    print(f"  a grid of {agents} agents x {args.grid_steps} steps: about {grid_s / 60:.1f} min",
+          flush=True)
+    rows.append(r)
+  report = {"date": f"{started:%Y-%m-%d}", "device": info, "rows": rows}
   if args.out:
     results.save_json(pathlib.Path(args.out), report)
     print(f"wrote {args.out}")

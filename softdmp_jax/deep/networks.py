@@ -4,6 +4,9 @@ Camera branch (the earlier DMP's stack, NOTES.md): uint8 RGB scaled to [0, 1], t
 convolutions of 16 filters with stride 2 and ReLU, a 2x2 max-pool, flattened. Lidar branch:
 ranges divided by the sensor's maximum range, one dense layer of 64 with ReLU. The branches
 are concatenated and go through a dense layer of 256 with ReLU to one Q-value per action.
+The convolutions are written as patch matmuls (`PatchConv`): the grid `vmap`s the networks over
+agents, each with its own kernels, and a vmapped `lax.conv` becomes a grouped convolution
+with one group per agent, whose weight gradient is slow on GPUs; a batched matmul is not.
 Either branch may be absent (lidar-only or camera-only observations). Q+ and Q- are two
 parameter sets of this same network.
 """
@@ -16,6 +19,44 @@ import jax
 import jax.numpy as jnp
 
 
+def same_patches(x: jax.Array, size: int, stride: int) -> jax.Array:
+  """[..., H, W, C] -> [..., ceil(H/s), ceil(W/s), size*size*C]: the size x size windows at
+  stride s with SAME padding (zeros, the extra row/column at the end, as `lax.conv` pads),
+  ordered (row, column, channel) like a flax kernel [size, size, C, F] flattened."""
+  h, w = x.shape[-3], x.shape[-2]
+  outs, pads = [], []
+  for n in (h, w):
+    out = -(-n // stride)
+    total = max((out - 1) * stride + size - n, 0)
+    outs.append(out)
+    pads.append((total // 2, total - total // 2))
+  x = jnp.pad(x, [(0, 0)] * (x.ndim - 3) + pads + [(0, 0)])
+  ho, wo = outs
+  windows = [x[..., i:i + (ho - 1) * stride + 1:stride, j:j + (wo - 1) * stride + 1:stride, :]
+             for i in range(size) for j in range(size)]
+  return jnp.concatenate(windows, axis=-1)
+
+
+class PatchConv(nn.Module):
+  """A square SAME convolution as patches @ kernel; parameters as flax's nn.Conv's."""
+
+  features: int
+  size: int = 3
+  stride: int = 1
+
+  @nn.compact
+  def __call__(self, x: jax.Array) -> jax.Array:
+    c = x.shape[-1]
+    kernel = self.param("kernel", nn.initializers.lecun_normal(),
+                        (self.size, self.size, c, self.features))
+    bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+    patches = same_patches(x, self.size, self.stride)
+    return patches @ kernel.reshape(-1, self.features) + bias
+
+
+CONVS = ("patches", "lax")
+
+
 class FusionQNet(nn.Module):
   """obs {"image": uint8 [..., H, W, 3], "lidar": [..., n_beams]} -> Q [..., num_actions]."""
 
@@ -24,14 +65,17 @@ class FusionQNet(nn.Module):
   conv_features: Sequence[int] = (16, 16)
   lidar_features: int = 64
   hidden: int = 256
+  conv: str = "patches"  # or "lax": the same function through lax.conv (a baseline)
 
   @nn.compact
   def __call__(self, obs: dict) -> jax.Array:
     parts = []
     if "image" in obs:
       x = obs["image"].astype(jnp.float32) / 255.0
-      for f in self.conv_features:
-        x = nn.relu(nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME")(x))
+      for i, f in enumerate(self.conv_features):  # one name for both: same parameters
+        conv = (PatchConv(f, 3, 2, name=f"conv{i}") if self.conv == "patches" else
+                nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME", name=f"conv{i}"))
+        x = nn.relu(conv(x))
       x = nn.max_pool(x, (2, 2), strides=(2, 2), padding="SAME")
       parts.append(x.reshape(x.shape[:-3] + (-1,)))
     if "lidar" in obs:

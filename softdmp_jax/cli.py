@@ -151,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--agents", type=int, default=None, help="agents: batch of agents")
   sp.add_argument("--conv", nargs="+", default=["patches"], choices=["patches", "lax"],
                   help="agents: convolution implementations to time, the first reported")
+  sp.add_argument("--breakdown", action="store_true",
+                  help="agents: also time the parts of a step (physics, act, learn) apart")
   sp.add_argument("--grid-steps", type=int, default=100_000,
                   help="agents: steps per agent of the full-grid estimate")
   sp.set_defaults(fn=_cmd_bench)

@@ -153,6 +153,8 @@ class DeepTrainer(NamedTuple):
   chunk: Callable
   train: Callable
   network: FusionQNet
+  act: Callable  # one agent's control step (unbatched); timed apart by `bench agents`
+  learn: Callable  # one agent's minibatch update (unbatched)
 
 
 def module_rewards(kind, r: jax.Array) -> jax.Array:
@@ -297,7 +299,7 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
   def train(keys, hp: DeepHParams) -> AgentState:
     return jax.lax.fori_loop(0, config.num_chunks, lambda _, s: chunk(s, hp), init(keys, hp))
 
-  return DeepTrainer(init=init, chunk=chunk, train=train, network=net)
+  return DeepTrainer(init=init, chunk=chunk, train=train, network=net, act=act, learn=learn)
 
 
 def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.025,

@@ -66,6 +66,54 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
           "vs_gazebo": rate * GAZEBO_STEP_S}
 
 
+def _time_loop(body, state, hp, steps: int) -> float:
+  """Seconds per iteration of `body(state, hp) -> state` in a jitted fori_loop (after one
+  compile-and-warm call)."""
+  loop = jax.jit(lambda s, h: jax.lax.fori_loop(0, steps, lambda _, x: body(x, h), s))
+  jax.block_until_ready(loop(state, hp))
+  t = time.perf_counter()
+  jax.block_until_ready(loop(state, hp))
+  return (time.perf_counter() - t) / steps
+
+
+def breakdown(maze: str, agents: int, steps: int, image: int, beams: int, buffer_size: int,
+              conv: str = "patches") -> dict:
+  """Milliseconds per batched step of the parts of one control step: the robots' physics and
+  sensors alone, `act` (choose, step, store), `learn` (two minibatch updates), `learn` with
+  TF32 matmuls instead of the float32 that JAX_DEFAULT_MATMUL_PRECISION=highest asks for,
+  and the whole step (act, learn and the target copy). Each part is its own program; the
+  parts need not add up to the whole, which is what a reader compares."""
+  env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
+                 obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True)
+  cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
+                   min_replay=min(64, buffer_size), conv=conv)
+  trainer = make_train(env, cfg)
+  hp = grid_like(agents)
+  state = jax.jit(trainer.init)(jax.random.split(jax.random.key(0), agents), hp)
+  state = jax.jit(trainer.chunk)(state, hp)  # buffers past min_replay
+  zeros = jax.numpy.zeros(agents, jax.numpy.int32)
+  physics = lambda s, h: s.replace(env=jax.vmap(env.step)(s.env, zeros))
+
+  def learn_tf32(s, h):
+    with jax.default_matmul_precision("tensorfloat32"):
+      return jax.vmap(trainer.learn)(s, h)
+
+  parts = {"env_step": physics, "act": jax.vmap(trainer.act),
+           "learn": jax.vmap(trainer.learn), "learn_tf32": learn_tf32}
+  out = {"maze": maze, "agents": agents, "image": image, "beams": beams,
+         "buffer_size": buffer_size, "conv": conv, "steps": steps}
+  for name, body in parts.items():
+    out[f"{name}_ms"] = 1e3 * _time_loop(body, state, hp, steps)
+  chunk = jax.jit(trainer.chunk)  # already a loop of `steps` whole batched steps
+  jax.block_until_ready(chunk(state, hp))
+  t = time.perf_counter()
+  jax.block_until_ready(chunk(state, hp))
+  out["whole_step_ms"] = 1e3 * (time.perf_counter() - t) / steps
+  for name in list(parts) + ["whole_step"]:
+    print(f"  {name}: {out[f'{name}_ms']:.2f} ms per batched step of {agents}", flush=True)
+  return out
+
+
 def main(args) -> int:
   started = dt.datetime.now(dt.timezone.utc)
   info = results.device_info()
@@ -92,6 +140,10 @@ def main(args) -> int:
           flush=True)
     rows.append(r)
   report = {"date": f"{started:%Y-%m-%d}", "device": info, "rows": rows}
+  if args.breakdown:
+    print(f"  where a batched step's time goes (conv={args.conv[0]}):", flush=True)
+    report["breakdown"] = breakdown(args.maze, agents, steps, image, beams, buffer_size,
+                                    args.conv[0])
   if args.out:
     results.save_json(pathlib.Path(args.out), report)
     print(f"wrote {args.out}")

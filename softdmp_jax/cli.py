@@ -149,8 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
                   help="env: also measure how often a random walk finds the goal")
   sp.add_argument("--walkers", type=int, default=256, help="env: random-walk episodes per maze")
   sp.add_argument("--agents", type=int, default=None, help="agents: batch of agents")
-  sp.add_argument("--conv", nargs="+", default=["patches"], choices=["patches", "lax"],
-                  help="agents: convolution implementations to time, the first reported")
+  sp.add_argument("--conv", nargs="+", default=["auto"], choices=["auto", "patches", "lax"],
+                  help="agents: convolution implementations to time (auto: patches on GPUs, "
+                       "lax elsewhere); the first is reported, the others are baselines")
   sp.add_argument("--breakdown", action="store_true",
                   help="agents: also time the parts of a step (physics, act, learn) apart")
   sp.add_argument("--grid-steps", type=int, default=100_000,

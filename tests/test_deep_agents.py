@@ -142,6 +142,8 @@ def test_config_rejects_bad_values():
     DeepConfig(n_steps=1500, chunk_steps=1000)
   with pytest.raises(ValueError, match="optimizer"):
     DeepConfig(optimizer="lbfgs")
+  with pytest.raises(ValueError, match="conv"):
+    DeepConfig(conv="fft")
 
 
 # ------------------------------------------------------------ the smoke sweep, end to end
@@ -342,3 +344,17 @@ def test_patch_conv_equals_flax_conv(shape, stride):
   params = jax.tree.map(lambda p: p + 0.1, params)  # a nonzero bias too
   ref = nn.Conv(5, (3, 3), strides=(stride, stride), padding="SAME")
   np.testing.assert_allclose(ours.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-6)
+
+
+def test_network_convs_share_parameters():
+  """FusionQNet's two convolution paths take one parameter tree and give the same Q; "auto"
+  picks lax.conv off GPUs (its episodes are bitwise across device layouts there)."""
+  from softdmp_jax.deep.networks import resolve_conv
+  _, _, _, batch = _net_and_params()
+  nets = [FusionQNet(num_actions=A, hidden=16, conv_features=(4, 4), lidar_features=8, conv=c)
+          for c in ("patches", "lax")]
+  params = nets[0].init(jax.random.key(2), batch["obs"])
+  chex.assert_trees_all_equal_shapes(params, nets[1].init(jax.random.key(2), batch["obs"]))
+  np.testing.assert_allclose(nets[0].apply(params, batch["obs"]),
+                             nets[1].apply(params, batch["obs"]), rtol=1e-5, atol=1e-6)
+  assert resolve_conv("auto") == ("patches" if jax.default_backend() == "gpu" else "lax")

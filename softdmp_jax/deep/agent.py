@@ -41,7 +41,7 @@ import optax
 
 from softdmp_jax import operators as ops
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.networks import CONVS, FusionQNet
+from softdmp_jax.deep.networks import FusionQNet, resolve_conv
 from softdmp_jax.policies import HParams, behaviour_probs, module_update_mask, sample_action
 
 KINDS = ("sql", "softdmp_one", "softdmp_sep")
@@ -96,11 +96,10 @@ class DeepConfig:
   max_episodes: int = 1_000
   conv_features: tuple = (16, 16)
   hidden: int = 256
-  conv: str = "patches"
+  conv: str = "auto"
 
   def __post_init__(self):
-    if self.conv not in CONVS:
-      raise ValueError(f"unknown conv {self.conv!r}; choose one of {CONVS}")
+    resolve_conv(self.conv)  # checks the name
     if self.optimizer not in OPTIMIZERS:
       raise ValueError(f"unknown optimizer {self.optimizer!r}; choose one of {OPTIMIZERS}")
     for name in ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
@@ -203,7 +202,7 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     raise ValueError("make_train needs an env made with final_obs=True")
   net = FusionQNet(num_actions=env.num_actions, lidar_scale=env.options.lidar_max,
                    conv_features=tuple(config.conv_features), hidden=config.hidden,
-                   conv=config.conv)
+                   conv=resolve_conv(config.conv))
   direction = {"sgd": optax.identity, "adam": optax.scale_by_adam,
                "rmsprop": optax.scale_by_rms}[config.optimizer]()
   tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)

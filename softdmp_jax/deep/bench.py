@@ -19,6 +19,7 @@ import numpy as np
 from softdmp_jax import results
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
+from softdmp_jax.deep.networks import resolve_conv
 from softdmp_jax.envs.maze_env import make_env
 
 GAZEBO_STEP_S = 0.2
@@ -37,7 +38,7 @@ def grid_like(agents: int) -> DeepHParams:
 
 
 def measure(maze: str, agents: int, steps: int, image: int, beams: int,
-            buffer_size: int, conv: str = "patches") -> dict:
+            buffer_size: int, conv: str = "auto") -> dict:
   env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
                  obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True)
   cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
@@ -60,7 +61,8 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
   run_s = time.perf_counter() - t
   rate = agents * steps / run_s
   return {"maze": maze, "agents": agents, "steps": steps, "image": image, "beams": beams,
-          "buffer_size": buffer_size, "conv": conv, "init_s": init_s, "compile_s": compile_s,
+          "buffer_size": buffer_size, "conv": resolve_conv(conv), "init_s": init_s,
+          "compile_s": compile_s,
           "run_s": run_s, "agent_steps_per_s": rate, "step_ms": 1e3 * run_s / steps,
           "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
           "vs_gazebo": rate * GAZEBO_STEP_S}
@@ -77,9 +79,11 @@ def _time_loop(body, state, hp, steps: int) -> float:
 
 
 def breakdown(maze: str, agents: int, steps: int, image: int, beams: int, buffer_size: int,
-              conv: str = "patches") -> dict:
+              conv: str = "auto") -> dict:
   """Milliseconds per batched step of the parts of one control step: the robots' physics and
-  sensors alone, `act` (choose, step, store), `learn` (two minibatch updates), `learn` with
+  sensors alone, the replay write alone (and a candidate whose scatter declares its indices
+  unique and sorted), `act` (choose, step, store), `learn` (two
+  minibatch updates), `learn` with
   TF32 matmuls instead of the float32 that JAX_DEFAULT_MATMUL_PRECISION=highest asks for,
   and the whole step (act, learn and the target copy). Each part is its own program; the
   parts need not add up to the whole, which is what a reader compares."""
@@ -98,10 +102,31 @@ def breakdown(maze: str, agents: int, steps: int, image: int, beams: int, buffer
     with jax.default_matmul_precision("tensorfloat32"):
       return jax.vmap(trainer.learn)(s, h)
 
-  parts = {"env_step": physics, "act": jax.vmap(trainer.act),
+  transition = jax.tree.map(lambda x: x[:, 0, 0], state.replay.data)  # one per agent
+  route = jax.numpy.stack([jax.numpy.arange(agents) % 2 == 0,
+                           jax.numpy.arange(agents) % 2 == 1], axis=1)
+
+  def store(s, h, add=rb.add):
+    return s.replace(replay=jax.vmap(add)(s.replay, transition, route))
+
+  def store_hinted(s, h):
+    # a candidate fix, not yet measured on a GPU: the K (buffer, slot) pairs of one write are
+    # distinct and sorted, and saying so may let XLA write in place without its fallback for
+    # scatters that may collide (uint8 has no atomics)
+    def add(replay, x, mask):
+      ks = jax.numpy.arange(mask.shape[0])
+      slot = jax.numpy.where(mask, replay.ptr, replay.capacity)
+      data = jax.tree.map(lambda b, v: b.at[ks, slot].set(
+          jax.numpy.broadcast_to(v, (mask.shape[0],) + v.shape), mode="drop",
+          unique_indices=True, indices_are_sorted=True), replay.data, x)
+      return replay.replace(data=data, ptr=(replay.ptr + mask) % replay.capacity)
+    return store(s, h, add)
+
+  parts = {"env_step": physics, "replay_add": store, "replay_add_hinted": store_hinted,
+           "act": jax.vmap(trainer.act),
            "learn": jax.vmap(trainer.learn), "learn_tf32": learn_tf32}
   out = {"maze": maze, "agents": agents, "image": image, "beams": beams,
-         "buffer_size": buffer_size, "conv": conv, "steps": steps}
+         "buffer_size": buffer_size, "conv": resolve_conv(conv), "steps": steps}
   for name, body in parts.items():
     out[f"{name}_ms"] = 1e3 * _time_loop(body, state, hp, steps)
   chunk = jax.jit(trainer.chunk)  # already a loop of `steps` whole batched steps
@@ -132,7 +157,7 @@ def main(args) -> int:
     r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
     ratio = f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x slower than " \
         f"{rows[0]['conv']}" if rows else ""
-    print(f"  conv={conv}: {r['agent_steps_per_s']:.0f} agent-steps/s ({r['step_ms']:.2f} ms "
+    print(f"  conv={r['conv']}: {r['agent_steps_per_s']:.0f} agent-steps/s ({r['step_ms']:.2f} ms "
           f"per batched step; {r['vs_gazebo']:.0f}x one real-time Gazebo robot), compile "
           f"{r['compile_s']:.1f} s, replay {r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent"
           f"{ratio}", flush=True)
@@ -141,7 +166,8 @@ def main(args) -> int:
     rows.append(r)
   report = {"date": f"{started:%Y-%m-%d}", "device": info, "rows": rows}
   if args.breakdown:
-    print(f"  where a batched step's time goes (conv={args.conv[0]}):", flush=True)
+    print(f"  where a batched step's time goes (conv={resolve_conv(args.conv[0])}):",
+          flush=True)
     report["breakdown"] = breakdown(args.maze, agents, steps, image, beams, buffer_size,
                                     args.conv[0])
   if args.out:

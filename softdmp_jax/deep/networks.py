@@ -4,9 +4,9 @@ Camera branch (the earlier DMP's stack, NOTES.md): uint8 RGB scaled to [0, 1], t
 convolutions of 16 filters with stride 2 and ReLU, a 2x2 max-pool, flattened. Lidar branch:
 ranges divided by the sensor's maximum range, one dense layer of 64 with ReLU. The branches
 are concatenated and go through a dense layer of 256 with ReLU to one Q-value per action.
-The convolutions are written as patch matmuls (`PatchConv`): the grid `vmap`s the networks over
+On GPUs the convolutions are patch matmuls (`PatchConv`): the grid `vmap`s the networks over
 agents, each with its own kernels, and a vmapped `lax.conv` becomes a grouped convolution
-with one group per agent, whose weight gradient is slow on GPUs; a batched matmul is not.
+with one group per agent, which was 1.5x slower for a whole step (docs/performance.md).
 Either branch may be absent (lidar-only or camera-only observations). Q+ and Q- are two
 parameter sets of this same network.
 """
@@ -54,7 +54,19 @@ class PatchConv(nn.Module):
     return patches @ kernel.reshape(-1, self.features) + bias
 
 
-CONVS = ("patches", "lax")
+CONVS = ("auto", "patches", "lax")
+
+
+def resolve_conv(conv: str) -> str:
+  """"auto": patch matmuls on GPUs (a vmapped lax.conv is slow there, docs/performance.md),
+  lax.conv elsewhere. On the CPU the patch matmuls round differently with the agents per
+  device, enough to flip a greedy agent's near-tie in the multi-process test, while lax.conv
+  keeps a grid's episodes bitwise equal over device and process layouts there."""
+  if conv not in CONVS:
+    raise ValueError(f"unknown conv {conv!r}; choose one of {CONVS}")
+  if conv == "auto":
+    return "patches" if jax.default_backend() == "gpu" else "lax"
+  return conv
 
 
 class FusionQNet(nn.Module):
@@ -65,16 +77,16 @@ class FusionQNet(nn.Module):
   conv_features: Sequence[int] = (16, 16)
   lidar_features: int = 64
   hidden: int = 256
-  conv: str = "patches"  # or "lax": the same function through lax.conv (a baseline)
+  conv: str = "patches"  # or "lax": the same function through lax.conv
 
   @nn.compact
   def __call__(self, obs: dict) -> jax.Array:
     parts = []
     if "image" in obs:
       x = obs["image"].astype(jnp.float32) / 255.0
-      for i, f in enumerate(self.conv_features):  # one name for both: same parameters
-        conv = (PatchConv(f, 3, 2, name=f"conv{i}") if self.conv == "patches" else
-                nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME", name=f"conv{i}"))
+      for i, f in enumerate(self.conv_features):  # nn.Conv's own names: same init
+        conv = (PatchConv(f, 3, 2, name=f"Conv_{i}") if self.conv == "patches" else
+                nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME", name=f"Conv_{i}"))
         x = nn.relu(conv(x))
       x = nn.max_pool(x, (2, 2), strides=(2, 2), padding="SAME")
       parts.append(x.reshape(x.shape[:-3] + (-1,)))

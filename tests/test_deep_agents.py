@@ -358,3 +358,18 @@ def test_network_convs_share_parameters():
   np.testing.assert_allclose(nets[0].apply(params, batch["obs"]),
                              nets[1].apply(params, batch["obs"]), rtol=1e-5, atol=1e-6)
   assert resolve_conv("auto") == ("patches" if jax.default_backend() == "gpu" else "lax")
+
+
+def test_hinted_replay_write_equals_replay_add():
+  """The benchmark's candidate write (unique, sorted scatter indices) stores what
+  `replay.add` stores, buffers, pointers and counts, under vmap and past wrap-around."""
+  from softdmp_jax.deep.bench import add_hinted
+  example = {"obs": jnp.zeros((2, 2, 3), jnp.uint8), "r": jnp.float32(0)}
+  ours = theirs = jax.vmap(lambda _: rb.init_replay(example, 3, 2))(jnp.arange(4))
+  step = lambda f: jax.jit(jax.vmap(f))
+  for t in range(7):
+    x = {"obs": jnp.full((4, 2, 2, 3), t, jnp.uint8), "r": jnp.arange(4.0) + t}
+    mask = jnp.stack([jnp.arange(4) % 2 == t % 2, jnp.arange(4) % 2 != t % 2], axis=1)
+    ours, theirs = step(add_hinted)(ours, x, mask), step(rb.add)(theirs, x, mask)
+  chex.assert_trees_all_equal(ours, theirs)
+  assert int(theirs.added.sum()) == 28

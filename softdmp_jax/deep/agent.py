@@ -78,8 +78,9 @@ class DeepConfig:
   clipping the gradient to max_grad_norm; the step is the agent's alpha times it. huber_delta:
   the Huber loss's threshold. max_episodes: episodes recorded per agent (later ones are
   counted, not stored). conv_features, hidden: network sizes. conv: how the network's
-  convolutions are computed, "patches" (batched matmuls, fast under the grid's vmap on a GPU)
-  or "lax" (`lax.conv`, kept as the benchmark's baseline); the two give the same function.
+  convolutions are computed: "patches" (batched matmuls, fast under the grid's vmap on a
+  GPU), "lax" (`lax.conv`) or "auto" (patches on GPUs, lax elsewhere:
+  networks.resolve_conv); the same function each way, rounded differently.
   """
 
   n_steps: int = 100_000

@@ -68,6 +68,21 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
           "vs_gazebo": rate * GAZEBO_STEP_S}
 
 
+def add_hinted(replay: rb.Replay, transition: dict, mask: jax.Array) -> rb.Replay:
+  """`replay.add` whose scatter declares its K (buffer, slot) pairs unique and sorted (they
+  are), which may let XLA write in place without its fallback for scatters that may collide
+  (uint8 has no atomics): a candidate for the GPU's slow `act`, not yet measured there."""
+  ks = jax.numpy.arange(mask.shape[0])
+  slot = jax.numpy.where(mask, replay.ptr, replay.capacity)
+  data = jax.tree.map(lambda b, v: b.at[ks, slot].set(
+      jax.numpy.broadcast_to(v, (mask.shape[0],) + v.shape), mode="drop",
+      unique_indices=True, indices_are_sorted=True), replay.data, transition)
+  step = mask.astype(jax.numpy.int32)
+  return rb.Replay(data=data, ptr=(replay.ptr + step) % replay.capacity,
+                   size=jax.numpy.minimum(replay.size + step, replay.capacity),
+                   added=replay.added + step)
+
+
 def _time_loop(body, state, hp, steps: int) -> float:
   """Seconds per iteration of `body(state, hp) -> state` in a jitted fori_loop (after one
   compile-and-warm call)."""
@@ -81,12 +96,13 @@ def _time_loop(body, state, hp, steps: int) -> float:
 def breakdown(maze: str, agents: int, steps: int, image: int, beams: int, buffer_size: int,
               conv: str = "auto") -> dict:
   """Milliseconds per batched step of the parts of one control step: the robots' physics and
-  sensors alone, the replay write alone (and a candidate whose scatter declares its indices
-  unique and sorted), `act` (choose, step, store), `learn` (two
-  minibatch updates), `learn` with
-  TF32 matmuls instead of the float32 that JAX_DEFAULT_MATMUL_PRECISION=highest asks for,
-  and the whole step (act, learn and the target copy). Each part is its own program; the
-  parts need not add up to the whole, which is what a reader compares."""
+  sensors alone (a fixed action), the replay write alone (and a candidate whose scatter
+  declares its indices unique and sorted), `act` (choose, step, store), `learn` (two
+  minibatch updates), `learn` with TF32 matmuls instead of the float32 that
+  JAX_DEFAULT_MATMUL_PRECISION=highest asks for, and the whole step (act, learn and the
+  target copy). Each part is its own program of `steps` iterations, whose input state (the
+  whole replay) is copied once per call: on a CPU with few steps that copy shows in every
+  row. The parts need not add up to the whole."""
   env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
                  obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True)
   cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
@@ -109,19 +125,7 @@ def breakdown(maze: str, agents: int, steps: int, image: int, beams: int, buffer
   def store(s, h, add=rb.add):
     return s.replace(replay=jax.vmap(add)(s.replay, transition, route))
 
-  def store_hinted(s, h):
-    # a candidate fix, not yet measured on a GPU: the K (buffer, slot) pairs of one write are
-    # distinct and sorted, and saying so may let XLA write in place without its fallback for
-    # scatters that may collide (uint8 has no atomics)
-    def add(replay, x, mask):
-      ks = jax.numpy.arange(mask.shape[0])
-      slot = jax.numpy.where(mask, replay.ptr, replay.capacity)
-      data = jax.tree.map(lambda b, v: b.at[ks, slot].set(
-          jax.numpy.broadcast_to(v, (mask.shape[0],) + v.shape), mode="drop",
-          unique_indices=True, indices_are_sorted=True), replay.data, x)
-      return replay.replace(data=data, ptr=(replay.ptr + mask) % replay.capacity)
-    return store(s, h, add)
-
+  store_hinted = lambda s, h: store(s, h, add_hinted)
   parts = {"env_step": physics, "replay_add": store, "replay_add_hinted": store_hinted,
            "act": jax.vmap(trainer.act),
            "learn": jax.vmap(trainer.learn), "learn_tf32": learn_tf32}
@@ -155,11 +159,11 @@ def main(args) -> int:
     r = measure(args.maze, agents, steps, image, beams, buffer_size, conv)
     grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
     r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
-    ratio = f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x slower than " \
-        f"{rows[0]['conv']}" if rows else ""
-    print(f"  conv={r['conv']}: {r['agent_steps_per_s']:.0f} agent-steps/s ({r['step_ms']:.2f} ms "
-          f"per batched step; {r['vs_gazebo']:.0f}x one real-time Gazebo robot), compile "
-          f"{r['compile_s']:.1f} s, replay {r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent"
+    ratio = (f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x the time of "
+             f"conv={rows[0]['conv']}") if rows else ""
+    print(f"  conv={r['conv']}: {r['agent_steps_per_s']:.0f} agent-steps/s "
+          f"({r['step_ms']:.2f} ms per batched step; {r['vs_gazebo']:.0f}x one real-time "
+          f"Gazebo robot), compile {r['compile_s']:.1f} s, replay {r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent"
           f"{ratio}", flush=True)
     print(f"  a grid of {agents} agents x {args.grid_steps} steps: about {grid_s / 60:.1f} min",
           flush=True)

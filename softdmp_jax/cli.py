@@ -68,6 +68,16 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+  for name in ("qvi_etas", "seeds", "etas", "steps", "walkers", "agents", "buffer_size",
+               "grid_steps"):
+    value = getattr(args, name)
+    if value is not None and value < 1:
+      print(f"softdmp: --{name.replace('_', '-')} must be a positive integer, got {value}",
+            file=sys.stderr)
+      return 2
+  if args.batches is not None and min(args.batches) < 1:
+    print(f"softdmp: --batches must be positive integers, got {args.batches}", file=sys.stderr)
+    return 2
   if args.target == "agents":
     from softdmp_jax.deep import bench as agent_bench
 
@@ -149,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
                   help="env: also measure how often a random walk finds the goal")
   sp.add_argument("--walkers", type=int, default=256, help="env: random-walk episodes per maze")
   sp.add_argument("--agents", type=int, default=None, help="agents: batch of agents")
+  sp.add_argument("--buffer-size", type=int, default=None,
+                  help="agents: transitions per replay buffer (default 10,000; does the step's "
+                       "time depend on the buffers' size?)")
   sp.add_argument("--conv", nargs="+", default=["auto"], choices=["auto", "patches", "lax"],
                   help="agents: convolution implementations to time (auto: patches on GPUs, "
                        "lax elsewhere); the first is reported, the others are baselines")

@@ -126,3 +126,13 @@ def test_process_shares_cover_the_grid_once():
     assert idx == list(range(n))
     sizes = [len(range(n)[share(n, k, p)]) for k in range(p)]
     assert max(sizes) - min(sizes) <= 1
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["agents", "--buffer-size", "0"], "--buffer-size must be a positive integer"),
+    (["agents", "--agents", "-3"], "--agents must be a positive integer"),
+    (["env", "--batches", "16", "0"], "--batches must be positive integers"),
+])
+def test_bench_sizes_are_checked_before_anything_compiles(flags, message, capsys):
+  assert cli.main(["bench", *flags]) == 2
+  assert message in capsys.readouterr().err

@@ -151,9 +151,10 @@ def main(args) -> int:
   steps = args.steps or (50 if quick else 500)
   image = 8 if quick else 32
   beams = 8 if quick else 24
-  buffer_size = 256 if quick else 10_000
+  buffer_size = args.buffer_size or (256 if quick else 10_000)
   print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: "
-        f"{args.maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} beams")
+        f"{args.maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} beams, "
+        f"buffers of {buffer_size}")
   rows = []
   for conv in args.conv:  # the first is the one reported; the others are baselines
     r = measure(args.maze, agents, steps, image, beams, buffer_size, conv)

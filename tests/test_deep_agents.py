@@ -361,9 +361,9 @@ def test_network_convs_share_parameters():
 
 
 def test_hinted_replay_write_equals_replay_add():
-  """The benchmark's candidate write (unique, sorted scatter indices) stores what
+  """The candidate write (unique, sorted scatter indices) stores what the default
   `replay.add` stores, buffers, pointers and counts, under vmap and past wrap-around."""
-  from softdmp_jax.deep.bench import add_hinted
+  add_hinted = lambda r, x, m: rb.add(r, x, m, hinted=True)
   example = {"obs": jnp.zeros((2, 2, 3), jnp.uint8), "r": jnp.float32(0)}
   ours = theirs = jax.vmap(lambda _: rb.init_replay(example, 3, 2))(jnp.arange(4))
   step = lambda f: jax.jit(jax.vmap(f))

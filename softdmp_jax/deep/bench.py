@@ -10,8 +10,10 @@ a full grid of `--grid-steps` steps per agent. The paper's simulator is real-tim
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import pathlib
 import time
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -37,8 +39,17 @@ def grid_like(agents: int) -> DeepHParams:
   return stack_hparams([p for p, k in zip(parts, n) if k])
 
 
+class Prepared(NamedTuple):
+  """What `measure` built and ran, for `breakdown` to reuse (no second compile)."""
+
+  env: object
+  trainer: object
+  hp: DeepHParams
+  state: object  # after two chunks: buffers past min_replay
+
+
 def measure(maze: str, agents: int, steps: int, image: int, beams: int,
-            buffer_size: int, conv: str = "auto") -> dict:
+            buffer_size: int, conv: str = "auto") -> tuple[dict, Prepared]:
   env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
                  obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True)
   cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
@@ -60,27 +71,13 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
   jax.block_until_ready(state.t)
   run_s = time.perf_counter() - t
   rate = agents * steps / run_s
-  return {"maze": maze, "agents": agents, "steps": steps, "image": image, "beams": beams,
-          "buffer_size": buffer_size, "conv": resolve_conv(conv), "init_s": init_s,
-          "compile_s": compile_s,
-          "run_s": run_s, "agent_steps_per_s": rate, "step_ms": 1e3 * run_s / steps,
-          "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
-          "vs_gazebo": rate * GAZEBO_STEP_S}
-
-
-def add_hinted(replay: rb.Replay, transition: dict, mask: jax.Array) -> rb.Replay:
-  """`replay.add` whose scatter declares its K (buffer, slot) pairs unique and sorted (they
-  are), which may let XLA write in place without its fallback for scatters that may collide
-  (uint8 has no atomics): a candidate for the GPU's slow `act`, not yet measured there."""
-  ks = jax.numpy.arange(mask.shape[0])
-  slot = jax.numpy.where(mask, replay.ptr, replay.capacity)
-  data = jax.tree.map(lambda b, v: b.at[ks, slot].set(
-      jax.numpy.broadcast_to(v, (mask.shape[0],) + v.shape), mode="drop",
-      unique_indices=True, indices_are_sorted=True), replay.data, transition)
-  step = mask.astype(jax.numpy.int32)
-  return rb.Replay(data=data, ptr=(replay.ptr + step) % replay.capacity,
-                   size=jax.numpy.minimum(replay.size + step, replay.capacity),
-                   added=replay.added + step)
+  row = {"maze": maze, "agents": agents, "steps": steps, "image": image, "beams": beams,
+         "buffer_size": buffer_size, "conv": resolve_conv(conv), "init_s": init_s,
+         "compile_s": compile_s,
+         "run_s": run_s, "agent_steps_per_s": rate, "step_ms": 1e3 * run_s / steps,
+         "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
+         "vs_gazebo": rate * GAZEBO_STEP_S}
+  return row, Prepared(env, trainer, hp, state)
 
 
 def _time_loop(body, state, hp, steps: int) -> float:
@@ -93,24 +90,17 @@ def _time_loop(body, state, hp, steps: int) -> float:
   return (time.perf_counter() - t) / steps
 
 
-def breakdown(maze: str, agents: int, steps: int, image: int, beams: int, buffer_size: int,
-              conv: str = "auto") -> dict:
-  """Milliseconds per batched step of the parts of one control step: the robots' physics and
-  sensors alone (a fixed action), the replay write alone (and a candidate whose scatter
-  declares its indices unique and sorted), `act` (choose, step, store), `learn` (two
-  minibatch updates), `learn` with TF32 matmuls instead of the float32 that
-  JAX_DEFAULT_MATMUL_PRECISION=highest asks for, and the whole step (act, learn and the
-  target copy). Each part is its own program of `steps` iterations, whose input state (the
-  whole replay) is copied once per call: on a CPU with few steps that copy shows in every
-  row. The parts need not add up to the whole."""
-  env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
-                 obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True)
-  cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
-                   min_replay=min(64, buffer_size), conv=conv)
-  trainer = make_train(env, cfg)
-  hp = grid_like(agents)
-  state = jax.jit(trainer.init)(jax.random.split(jax.random.key(0), agents), hp)
-  state = jax.jit(trainer.chunk)(state, hp)  # buffers past min_replay
+def breakdown(row: dict, prepared: Prepared) -> dict:
+  """Milliseconds per batched step of the parts of one control step of `measure`'s `row`:
+  the robots' physics and sensors alone (a fixed action), the replay write alone (and a
+  candidate whose scatter declares its indices unique and sorted), `act` (choose, step,
+  store), `learn` (two minibatch updates), `learn` with TF32 matmuls instead of the float32
+  that JAX_DEFAULT_MATMUL_PRECISION=highest asks for, and the whole step (act, learn and the
+  target copy: `row`'s own timing). Each part is its own program of `steps` iterations,
+  whose input state (the whole replay) is copied once per call: on a CPU with few steps that
+  copy shows in every row. The parts need not add up to the whole."""
+  env, trainer, hp, state = prepared
+  agents, steps = row["agents"], row["steps"]
   zeros = jax.numpy.zeros(agents, jax.numpy.int32)
   physics = lambda s, h: s.replace(env=jax.vmap(env.step)(s.env, zeros))
 
@@ -125,19 +115,15 @@ def breakdown(maze: str, agents: int, steps: int, image: int, beams: int, buffer
   def store(s, h, add=rb.add):
     return s.replace(replay=jax.vmap(add)(s.replay, transition, route))
 
-  store_hinted = lambda s, h: store(s, h, add_hinted)
+  store_hinted = lambda s, h: store(s, h, functools.partial(rb.add, hinted=True))
   parts = {"env_step": physics, "replay_add": store, "replay_add_hinted": store_hinted,
            "act": jax.vmap(trainer.act),
            "learn": jax.vmap(trainer.learn), "learn_tf32": learn_tf32}
-  out = {"maze": maze, "agents": agents, "image": image, "beams": beams,
-         "buffer_size": buffer_size, "conv": resolve_conv(conv), "steps": steps}
+  out = {k: row[k] for k in ("maze", "agents", "image", "beams", "buffer_size", "conv",
+                              "steps")}
   for name, body in parts.items():
     out[f"{name}_ms"] = 1e3 * _time_loop(body, state, hp, steps)
-  chunk = jax.jit(trainer.chunk)  # already a loop of `steps` whole batched steps
-  jax.block_until_ready(chunk(state, hp))
-  t = time.perf_counter()
-  jax.block_until_ready(chunk(state, hp))
-  out["whole_step_ms"] = 1e3 * (time.perf_counter() - t) / steps
+  out["whole_step_ms"] = row["step_ms"]
   for name in list(parts) + ["whole_step"]:
     print(f"  {name}: {out[f'{name}_ms']:.2f} ms per batched step of {agents}", flush=True)
   return out
@@ -155,26 +141,27 @@ def main(args) -> int:
   print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: "
         f"{args.maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} beams, "
         f"buffers of {buffer_size}")
-  rows = []
+  rows, first = [], None
   for conv in args.conv:  # the first is the one reported; the others are baselines
-    r = measure(args.maze, agents, steps, image, beams, buffer_size, conv)
+    r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv)
+    if first is None and args.breakdown:  # kept for the breakdown; else freed at once
+      first = prepared
+    del prepared
     grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
     r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
     ratio = (f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x the time of "
              f"conv={rows[0]['conv']}") if rows else ""
     print(f"  conv={r['conv']}: {r['agent_steps_per_s']:.0f} agent-steps/s "
           f"({r['step_ms']:.2f} ms per batched step; {r['vs_gazebo']:.0f}x one real-time "
-          f"Gazebo robot), compile {r['compile_s']:.1f} s, replay {r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent"
-          f"{ratio}", flush=True)
+          f"Gazebo robot), compile {r['compile_s']:.1f} s, replay "
+          f"{r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent{ratio}", flush=True)
     print(f"  a grid of {agents} agents x {args.grid_steps} steps: about {grid_s / 60:.1f} min",
           flush=True)
     rows.append(r)
   report = {"date": f"{started:%Y-%m-%d}", "device": info, "rows": rows}
   if args.breakdown:
-    print(f"  where a batched step's time goes (conv={resolve_conv(args.conv[0])}):",
-          flush=True)
-    report["breakdown"] = breakdown(args.maze, agents, steps, image, beams, buffer_size,
-                                    args.conv[0])
+    print(f"  where a batched step's time goes (conv={rows[0]['conv']}):", flush=True)
+    report["breakdown"] = breakdown(rows[0], first)
   if args.out:
     results.save_json(pathlib.Path(args.out), report)
     print(f"wrote {args.out}")

@@ -37,14 +37,21 @@ def init_replay(example: dict, capacity: int, num_buffers: int = 1) -> Replay:
   return Replay(data=data, ptr=zeros, size=zeros, added=zeros)
 
 
-def add(replay: Replay, transition: dict, mask: jax.Array) -> Replay:
-  """Write `transition` into every buffer k with mask[k] true. mask: [K] bool."""
+def add(replay: Replay, transition: dict, mask: jax.Array, hinted: bool = False) -> Replay:
+  """Write `transition` into every buffer k with mask[k] true. mask: [K] bool.
+
+  hinted: tell XLA that the K (buffer, slot) pairs are unique and sorted (they are), which
+  may let it write in place without its fallback for scatters that may collide (uint8 has no
+  atomics). A candidate for the GPU's slow control step (`softdmp bench agents
+  --breakdown`), not yet measured there; off, the CPU program is the one the bitwise layout
+  and resume tests were established with."""
   cap = replay.capacity
   ks = jnp.arange(mask.shape[0])
   slot = jnp.where(mask, replay.ptr, cap)  # out of range: dropped
 
   def put(buf, x):
-    return buf.at[ks, slot].set(jnp.broadcast_to(x, (mask.shape[0],) + x.shape), mode="drop")
+    return buf.at[ks, slot].set(jnp.broadcast_to(x, (mask.shape[0],) + x.shape), mode="drop",
+                                unique_indices=hinted, indices_are_sorted=hinted)
 
   data = jax.tree.map(put, replay.data, transition)
   step = mask.astype(jnp.int32)

@@ -167,6 +167,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "lax elsewhere); the first is reported, the others are baselines")
   sp.add_argument("--breakdown", action="store_true",
                   help="agents: also time the parts of a step (physics, act, learn) apart")
+  sp.add_argument("--profile", default=None, metavar="DIR",
+                  help="agents: trace one more chunk into DIR and print its slowest kernels")
   sp.add_argument("--grid-steps", type=int, default=100_000,
                   help="agents: steps per agent of the full-grid estimate")
   sp.set_defaults(fn=_cmd_bench)

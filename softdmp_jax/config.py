@@ -107,6 +107,7 @@ SCHEMAS["maze_learning"] = {
         "max_episode_steps": Key("int", 1000, _positive, "truncation (control steps)"),
         "start_noise_xy": Key("float", 0.2, _NONNEG, "half-width (m) of the start box"),
         "start_noise_heading": Key("float", 0.3, _NONNEG, "heading noise (rad)"),
+        "ls_iterations": Key("int", 20, _positive, "the physics solver's line-search cap"),
     },
     "learning": {
         "seeds": Key("int", 5, _positive, "independent agents per configuration"),

@@ -97,6 +97,8 @@ def test_unknown_maze_and_option():
     make_env("umaze", n_beam=10)
   with pytest.raises(ValueError, match="Waffle Pi"):
     make_env("umaze", linear_velocity=0.5)
+  with pytest.raises(ValueError, match="ls_iterations"):
+    make_env("umaze", ls_iterations=0)
 
 
 @pytest.mark.parametrize("name", ROBOT_MAZES)
@@ -159,6 +161,22 @@ def test_mjx_matches_c_engine_with_wall_contacts(env, reset, step):
   # float32 MJX vs float64 C; sliding contacts amplify rounding (seen: 2.9e-3 m at most)
   np.testing.assert_allclose(np.asarray(ours), ref, atol=5e-3)
   assert np.mean(np.asarray(touched) == ref_contact) > 0.97
+
+
+def test_line_search_cap_keeps_the_trajectory(env, reset, step):
+  """The default cap of 20 line-search iterations (MuJoCo's is 50, layout.scene_mjcf) gives
+  MJX the same wall-pressing trajectory to float32 rounding."""
+  capped = make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
+                    start_noise_xy=0.0, start_noise_heading=0.0, max_episode_steps=2000,
+                    ls_iterations=50)
+  assert env.mj_model.opt.ls_iterations == 20 and capped.mj_model.opt.ls_iterations == 50
+  rng = np.random.default_rng(0)
+  actions = jnp.asarray(np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)]))
+  roll = lambda e: jax.jit(lambda s: jax.lax.scan(
+      lambda st, a: (e.step(st, a),) * 2, s, actions)[1].data.qpos)
+  ours = roll(env)(reset(jax.random.key(0)))
+  mujoco_default = roll(capped)(jax.jit(capped.reset)(jax.random.key(0)))
+  np.testing.assert_allclose(np.asarray(ours), np.asarray(mujoco_default), atol=1e-4)
 
 
 def test_collision_flag_iff_touching(env):

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from softdmp_jax import results
+from softdmp_jax import profiling, results
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
 from softdmp_jax.deep.networks import resolve_conv
@@ -46,6 +46,7 @@ class Prepared(NamedTuple):
   trainer: object
   hp: DeepHParams
   state: object  # after two chunks: buffers past min_replay
+  chunk: object  # the compiled chunk of `steps` steps
 
 
 def measure(maze: str, agents: int, steps: int, image: int, beams: int,
@@ -77,7 +78,7 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
          "run_s": run_s, "agent_steps_per_s": rate, "step_ms": 1e3 * run_s / steps,
          "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
          "vs_gazebo": rate * GAZEBO_STEP_S}
-  return row, Prepared(env, trainer, hp, state)
+  return row, Prepared(env, trainer, hp, state, chunk)
 
 
 def _time_loop(body, state, hp, steps: int) -> float:
@@ -92,17 +93,20 @@ def _time_loop(body, state, hp, steps: int) -> float:
 
 def breakdown(row: dict, prepared: Prepared) -> dict:
   """Milliseconds per batched step of the parts of one control step of `measure`'s `row`:
-  the robots' physics and sensors alone (a fixed action), the replay write alone (and a
+  the robots' physics and sensors alone (uniform random actions; a fixed action that circles
+  in free space costs a third of that on the CPU: contacts cost), the replay write alone (and a
   candidate whose scatter declares its indices unique and sorted), `act` (choose, step,
   store), `learn` (two minibatch updates), `learn` with TF32 matmuls instead of the float32
   that JAX_DEFAULT_MATMUL_PRECISION=highest asks for, and the whole step (act, learn and the
   target copy: `row`'s own timing). Each part is its own program of `steps` iterations,
   whose input state (the whole replay) is copied once per call: on a CPU with few steps that
   copy shows in every row. The parts need not add up to the whole."""
-  env, trainer, hp, state = prepared
+  env, trainer, hp, state, _ = prepared
   agents, steps = row["agents"], row["steps"]
-  zeros = jax.numpy.zeros(agents, jax.numpy.int32)
-  physics = lambda s, h: s.replace(env=jax.vmap(env.step)(s.env, zeros))
+  def physics(s, h):  # uniform random actions, as early in training: they meet the walls
+    a = jax.random.randint(jax.random.fold_in(jax.random.key(1), s.t[0]), (agents,), 0,
+                           env.num_actions)
+    return s.replace(env=jax.vmap(env.step)(s.env, a), t=s.t + 1)
 
   def learn_tf32(s, h):
     with jax.default_matmul_precision("tensorfloat32"):
@@ -144,7 +148,7 @@ def main(args) -> int:
   rows, first = [], None
   for conv in args.conv:  # the first is the one reported; the others are baselines
     r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv)
-    if first is None and args.breakdown:  # kept for the breakdown; else freed at once
+    if first is None and (args.breakdown or args.profile):  # kept; else freed at once
       first = prepared
     del prepared
     grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
@@ -162,6 +166,14 @@ def main(args) -> int:
   if args.breakdown:
     print(f"  where a batched step's time goes (conv={rows[0]['conv']}):", flush=True)
     report["breakdown"] = breakdown(rows[0], first)
+  if args.profile:
+    steps_traced = rows[0]["steps"]
+    print(f"  device time per batched step, by kernel ({steps_traced} steps traced, "
+          f"conv={rows[0]['conv']}; trace in {args.profile}):", flush=True)
+    profiling.trace(lambda: first.chunk(first.state, first.hp), args.profile)
+    views = profiling.top_kernels(args.profile, n=30)
+    print(profiling.format_table(views, per=steps_traced), flush=True)
+    report["profile"] = {"steps": steps_traced, "views": views}
   if args.out:
     results.save_json(pathlib.Path(args.out), report)
     print(f"wrote {args.out}")

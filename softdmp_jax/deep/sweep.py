@@ -40,7 +40,8 @@ def build_env(env_cfg: dict):
                   lidar_noise=env_cfg["lidar_noise"],
                   max_episode_steps=env_cfg["max_episode_steps"],
                   start_noise_xy=env_cfg["start_noise_xy"],
-                  start_noise_heading=env_cfg["start_noise_heading"], final_obs=True)
+                  start_noise_heading=env_cfg["start_noise_heading"],
+                  ls_iterations=env_cfg["ls_iterations"], final_obs=True)
 
 
 def deep_config(learning: dict) -> DeepConfig:

@@ -166,13 +166,15 @@ def merge_walls(grid, cell: float, wall: float) -> np.ndarray:
   return np.asarray(boxes, np.float64).reshape(-1, 4)
 
 
-def scene_mjcf(layout: MazeLayout, timestep: float = 0.02) -> str:
+def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 20) -> str:
   """MJCF of the maze (floor, merged walls, red goal post) and the robot.
 
-  The robot is a planar base (slide x, slide y, hinge yaw) driven by velocity actuators; its
-  collision geometry is one sphere, which collides with the wall boxes only (the floor and
-  the goal post do not collide, so the base glides and the goal can be reached), with low
-  sliding friction against them (WALL_FRICTION).
+  ls_iterations caps the constraint solver's line search (MuJoCo's default is 50). In float32
+  MJX the line search can run to the cap without meeting its tolerance, and under `vmap`
+  every robot waits for the slowest. At 20, MJX's trajectories equal those at 50 to float32
+  rounding (3e-6 over 320 wall-pressing steps; tests/test_maze_env.py); at 10 they drift to
+  twice the distance from MuJoCo's float64 C engine (5.6e-3 rad against 2.9e-3). The C
+  engine converges within 10 either way.
   """
   r = ROBOT
   x0, x1, y0, y1 = layout.extent
@@ -190,7 +192,7 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02) -> str:
   camx, camy, camz = r["camera_pos"]
   return f"""<mujoco model="turtlebot3_{layout.name}">
   <compiler angle="radian"/>
-  <option timestep="{timestep}" integrator="implicitfast"/>
+  <option timestep="{timestep}" integrator="implicitfast" ls_iterations="{ls_iterations}"/>
   <asset>
     <material name="floor" rgba="{rgba('floor')}"/>
     <material name="wall" rgba="{rgba('wall')}"/>

@@ -31,6 +31,8 @@ class MazeOptions:
 
   linear_velocity, angular_velocities: the ROBOTIS action table (m/s, rad/s).
   control_period: seconds per action; timestep: physics step (substeps = period / timestep).
+  ls_iterations: the constraint solver's line-search cap (MuJoCo's default 50 costs time in
+  float32 MJX without changing the trajectories: layout.scene_mjcf).
   n_beams: lidar beams over 360 degrees (LDS-01 has 360); lidar_min/max: range (m);
   lidar_noise: Gaussian sigma (m), 0 for none. image_size: (H, W) or None for no camera;
   hfov: horizontal field of view (rad). goal_reach: centre distance (m) counted as reaching
@@ -45,6 +47,7 @@ class MazeOptions:
   angular_velocities: tuple = (1.5, 0.75, 0.0, -0.75, -1.5)
   control_period: float = 0.2
   timestep: float = 0.02
+  ls_iterations: int = 20
   n_beams: int = 24
   lidar_min: float = 0.12
   lidar_max: float = 3.5
@@ -68,6 +71,8 @@ class MazeOptions:
     ratio = self.control_period / self.timestep
     need(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
          f"control_period ({self.control_period}) must be a multiple of timestep ({self.timestep})")
+    need(isinstance(self.ls_iterations, int) and self.ls_iterations >= 1,
+         f"ls_iterations must be a positive integer, got {self.ls_iterations!r}")
     need(1 <= self.n_beams <= 3600, f"n_beams must be in [1, 3600], got {self.n_beams}")
     need(0 <= self.lidar_min < self.lidar_max, "needs 0 <= lidar_min < lidar_max")
     need(self.lidar_noise >= 0, "lidar_noise must be >= 0")
@@ -117,7 +122,8 @@ class MazeEnv:
   def __init__(self, layout: MazeLayout, options: MazeOptions):
     self.layout = layout
     self.options = options
-    self.mj_model = mujoco.MjModel.from_xml_string(scene_mjcf(layout, options.timestep))
+    self.mj_model = mujoco.MjModel.from_xml_string(scene_mjcf(layout, options.timestep,
+                                                                options.ls_iterations))
     # this process's device: in a multi-process run jax.devices()[0] may be another's
     self.mjx_model = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
     self.num_actions = len(options.angular_velocities)

@@ -75,6 +75,10 @@ def _cmd_bench(args) -> int:
       print(f"softdmp: --{name.replace('_', '-')} must be a positive integer, got {value}",
             file=sys.stderr)
       return 2
+  if getattr(args, "ls_iterations", None) and min(args.ls_iterations) < 1:
+    print(f"softdmp: --ls-iterations must be positive integers, got {args.ls_iterations}",
+          file=sys.stderr)
+    return 2
   if args.batches is not None and min(args.batches) < 1:
     print(f"softdmp: --batches must be positive integers, got {args.batches}", file=sys.stderr)
     return 2
@@ -165,6 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--conv", nargs="+", default=["auto"], choices=["auto", "patches", "lax"],
                   help="agents: convolution implementations to time (auto: patches on GPUs, "
                        "lax elsewhere); the first is reported, the others are baselines")
+  sp.add_argument("--ls-iterations", nargs="+", type=int, default=[20],
+                  help="agents: physics line-search caps to time (MuJoCo's default: 50)")
   sp.add_argument("--breakdown", action="store_true",
                   help="agents: also time the parts of a step (physics, act, learn) apart")
   sp.add_argument("--profile", default=None, metavar="DIR",

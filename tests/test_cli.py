@@ -132,6 +132,7 @@ def test_process_shares_cover_the_grid_once():
     (["agents", "--buffer-size", "0"], "--buffer-size must be a positive integer"),
     (["agents", "--agents", "-3"], "--agents must be a positive integer"),
     (["env", "--batches", "16", "0"], "--batches must be positive integers"),
+    (["agents", "--ls-iterations", "20", "0"], "--ls-iterations must be positive integers"),
 ])
 def test_bench_sizes_are_checked_before_anything_compiles(flags, message, capsys):
   assert cli.main(["bench", *flags]) == 2

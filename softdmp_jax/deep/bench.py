@@ -50,9 +50,11 @@ class Prepared(NamedTuple):
 
 
 def measure(maze: str, agents: int, steps: int, image: int, beams: int,
-            buffer_size: int, conv: str = "auto") -> tuple[dict, Prepared]:
+            buffer_size: int, conv: str = "auto", ls_iterations: int = 20
+            ) -> tuple[dict, Prepared]:
   env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
-                 obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True)
+                 obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True,
+                 ls_iterations=ls_iterations)
   cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
                    min_replay=min(64, buffer_size), conv=conv)
   trainer = make_train(env, cfg)
@@ -73,7 +75,8 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
   run_s = time.perf_counter() - t
   rate = agents * steps / run_s
   row = {"maze": maze, "agents": agents, "steps": steps, "image": image, "beams": beams,
-         "buffer_size": buffer_size, "conv": resolve_conv(conv), "init_s": init_s,
+         "buffer_size": buffer_size, "conv": resolve_conv(conv),
+         "ls_iterations": ls_iterations, "init_s": init_s,
          "compile_s": compile_s,
          "run_s": run_s, "agent_steps_per_s": rate, "step_ms": 1e3 * run_s / steps,
          "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
@@ -146,16 +149,19 @@ def main(args) -> int:
         f"{args.maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} beams, "
         f"buffers of {buffer_size}")
   rows, first = [], None
-  for conv in args.conv:  # the first is the one reported; the others are baselines
-    r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv)
+  # the first variant is the one reported; the others are baselines, each with its ratio
+  variants = [(c, ls) for c in args.conv for ls in args.ls_iterations]
+  for conv, ls in variants:
+    r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv, ls)
     if first is None and (args.breakdown or args.profile):  # kept; else freed at once
       first = prepared
     del prepared
     grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
     r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
+    name = lambda x: f"conv={x['conv']}, ls_iterations={x['ls_iterations']}"
     ratio = (f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x the time of "
-             f"conv={rows[0]['conv']}") if rows else ""
-    print(f"  conv={r['conv']}: {r['agent_steps_per_s']:.0f} agent-steps/s "
+             f"{name(rows[0])}") if rows else ""
+    print(f"  {name(r)}: {r['agent_steps_per_s']:.0f} agent-steps/s "
           f"({r['step_ms']:.2f} ms per batched step; {r['vs_gazebo']:.0f}x one real-time "
           f"Gazebo robot), compile {r['compile_s']:.1f} s, replay "
           f"{r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent{ratio}", flush=True)

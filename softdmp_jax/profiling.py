@@ -21,11 +21,16 @@ def trace(fn, log_dir: str | pathlib.Path):
   return out
 
 
-def _stat(event, names):
-  for name, value in event.stats:
-    if name in names:
-      return str(value)
-  return ""
+def _stat(event, names) -> str:
+  """The first of the event's stats named in `names` ("" if none)."""
+  found = {}
+  for item in event.stats:
+    try:
+      name, value = item
+    except (TypeError, ValueError):  # a stat that is not a (name, value) pair
+      continue
+    found.setdefault(name, value)
+  return next((str(found[n]) for n in names if n in found), "")
 
 
 def top_kernels(log_dir: str | pathlib.Path, n: int = 25) -> dict[str, list[dict]]:

@@ -172,6 +172,8 @@ def main(args) -> int:
   if args.breakdown:
     print(f"  where a batched step's time goes (conv={rows[0]['conv']}):", flush=True)
     report["breakdown"] = breakdown(rows[0], first)
+  if args.out:  # before the trace, so a failed trace keeps the timings
+    results.save_json(pathlib.Path(args.out), report)
   if args.profile:
     steps_traced = rows[0]["steps"]
     print(f"  device time per batched step, by kernel ({steps_traced} steps traced, "

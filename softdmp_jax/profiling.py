@@ -3,8 +3,10 @@
 `jax.profiler.trace` writes an XSpace protobuf; `top_kernels` reads it back with
 `jax.profiler.ProfileData` (no TensorBoard needed) and sums the duration of every device
 event by name, so the slowest kernels of a GPU run come back as a short table that a device
-call can print. Kernels carry the HLO op that launched them (`hlo_op`) and, where XLA kept
-it, the JAX source op (`tf_op`: the name stack, e.g. jit(chunk)/while/body/vmap(act)/...).
+call can print. Each row also names the first `tf_op`, `long_name` or `hlo_op` stat its
+events carry; on an H200 with jax 0.11 the kernels carried only their module ("XlaModule:")
+and the trace had no "XLA Ops" line, so the kernels are known by XLA's fusion names
+(loop_add_fusion, MemcpyD2D, ...). The full trace stays in log_dir for TensorBoard.
 """
 from __future__ import annotations
 

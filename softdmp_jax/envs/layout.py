@@ -169,6 +169,11 @@ def merge_walls(grid, cell: float, wall: float) -> np.ndarray:
 def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 20) -> str:
   """MJCF of the maze (floor, merged walls, red goal post) and the robot.
 
+  The robot is a planar base (slide x, slide y, hinge yaw) driven by velocity actuators; its
+  collision geometry is one sphere, which collides with the wall boxes only (the floor and
+  the goal post do not collide, so the base glides and the goal can be reached), with low
+  sliding friction against them (WALL_FRICTION).
+
   ls_iterations caps the constraint solver's line search (MuJoCo's default is 50). In float32
   MJX the line search can run to the cap without meeting its tolerance, and under `vmap`
   every robot waits for the slowest. At 20, MJX's trajectories equal those at 50 to float32

@@ -75,13 +75,12 @@ def _cmd_bench(args) -> int:
       print(f"softdmp: --{name.replace('_', '-')} must be a positive integer, got {value}",
             file=sys.stderr)
       return 2
-  if getattr(args, "ls_iterations", None) and min(args.ls_iterations) < 1:
-    print(f"softdmp: --ls-iterations must be positive integers, got {args.ls_iterations}",
-          file=sys.stderr)
-    return 2
-  if args.batches is not None and min(args.batches) < 1:
-    print(f"softdmp: --batches must be positive integers, got {args.batches}", file=sys.stderr)
-    return 2
+  for name in ("batches", "ls_iterations"):  # flags that take several values
+    values = getattr(args, name)
+    if values is not None and min(values) < 1:
+      print(f"softdmp: --{name.replace('_', '-')} must be positive integers, got {values}",
+            file=sys.stderr)
+      return 2
   if args.target == "agents":
     from softdmp_jax.deep import bench as agent_bench
 

@@ -166,16 +166,16 @@ def test_mjx_matches_c_engine_with_wall_contacts(env, reset, step):
 def test_line_search_cap_keeps_the_trajectory(env, reset, step):
   """The default cap of 20 line-search iterations (MuJoCo's is 50, layout.scene_mjcf) gives
   MJX the same wall-pressing trajectory to float32 rounding."""
-  capped = make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
+  mujoco_cap = make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
                     start_noise_xy=0.0, start_noise_heading=0.0, max_episode_steps=2000,
                     ls_iterations=50)
-  assert env.mj_model.opt.ls_iterations == 20 and capped.mj_model.opt.ls_iterations == 50
+  assert env.mj_model.opt.ls_iterations == 20 and mujoco_cap.mj_model.opt.ls_iterations == 50
   rng = np.random.default_rng(0)
   actions = jnp.asarray(np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)]))
   roll = lambda e: jax.jit(lambda s: jax.lax.scan(
       lambda st, a: (e.step(st, a),) * 2, s, actions)[1].data.qpos)
   ours = roll(env)(reset(jax.random.key(0)))
-  mujoco_default = roll(capped)(jax.jit(capped.reset)(jax.random.key(0)))
+  mujoco_default = roll(mujoco_cap)(jax.jit(mujoco_cap.reset)(jax.random.key(0)))
   np.testing.assert_allclose(np.asarray(ours), np.asarray(mujoco_default), atol=1e-4)
 
 

@@ -106,6 +106,7 @@ def breakdown(row: dict, prepared: Prepared) -> dict:
   copy shows in every row. The parts need not add up to the whole."""
   env, trainer, hp, state, _ = prepared
   agents, steps = row["agents"], row["steps"]
+
   def physics(s, h):  # uniform random actions, as early in training: they meet the walls
     a = jax.random.randint(jax.random.fold_in(jax.random.key(1), s.t[0]), (agents,), 0,
                            env.num_actions)
@@ -127,13 +128,18 @@ def breakdown(row: dict, prepared: Prepared) -> dict:
            "act": jax.vmap(trainer.act),
            "learn": jax.vmap(trainer.learn), "learn_tf32": learn_tf32}
   out = {k: row[k] for k in ("maze", "agents", "image", "beams", "buffer_size", "conv",
-                              "steps")}
+                              "ls_iterations", "steps")}
   for name, body in parts.items():
     out[f"{name}_ms"] = 1e3 * _time_loop(body, state, hp, steps)
   out["whole_step_ms"] = row["step_ms"]
   for name in list(parts) + ["whole_step"]:
     print(f"  {name}: {out[f'{name}_ms']:.2f} ms per batched step of {agents}", flush=True)
   return out
+
+
+def _variant(row: dict) -> str:
+  """What a measured row varied, as its report names it."""
+  return f"conv={row['conv']}, ls_iterations={row['ls_iterations']}"
 
 
 def main(args) -> int:
@@ -158,10 +164,9 @@ def main(args) -> int:
     del prepared
     grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
     r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
-    name = lambda x: f"conv={x['conv']}, ls_iterations={x['ls_iterations']}"
     ratio = (f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x the time of "
-             f"{name(rows[0])}") if rows else ""
-    print(f"  {name(r)}: {r['agent_steps_per_s']:.0f} agent-steps/s "
+             f"{_variant(rows[0])}") if rows else ""
+    print(f"  {_variant(r)}: {r['agent_steps_per_s']:.0f} agent-steps/s "
           f"({r['step_ms']:.2f} ms per batched step; {r['vs_gazebo']:.0f}x one real-time "
           f"Gazebo robot), compile {r['compile_s']:.1f} s, replay "
           f"{r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent{ratio}", flush=True)
@@ -170,14 +175,14 @@ def main(args) -> int:
     rows.append(r)
   report = {"date": f"{started:%Y-%m-%d}", "device": info, "rows": rows}
   if args.breakdown:
-    print(f"  where a batched step's time goes (conv={rows[0]['conv']}):", flush=True)
+    print(f"  where a batched step's time goes ({_variant(rows[0])}):", flush=True)
     report["breakdown"] = breakdown(rows[0], first)
   if args.out:  # before the trace, so a failed trace keeps the timings
     results.save_json(pathlib.Path(args.out), report)
   if args.profile:
     steps_traced = rows[0]["steps"]
     print(f"  device time per batched step, by kernel ({steps_traced} steps traced, "
-          f"conv={rows[0]['conv']}; trace in {args.profile}):", flush=True)
+          f"{_variant(rows[0])}; trace in {args.profile}):", flush=True)
     profiling.trace(lambda: first.chunk(first.state, first.hp), args.profile)
     views = profiling.top_kernels(args.profile, n=30)
     print(profiling.format_table(views, per=steps_traced), flush=True)

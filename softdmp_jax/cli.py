@@ -2,6 +2,7 @@
 
   softdmp list
   softdmp sweep sweeps/chain_eta.toml [--set qvi.gamma=0.95] [--out results]
+  softdmp sweep umaze tmaze three_room   (the three maze grids as one batch of agents)
   softdmp bench tabular [--quick]
   softdmp render umaze [--rollout 500]
   softdmp bench env [--quick]
@@ -34,36 +35,45 @@ def _cmd_sweep(args) -> int:
   from softdmp_jax.tabular.mdp import MazeFormatError
 
   try:
-    cfg = load_config(args.config, args.set or [])
+    cfgs = [load_config(c, args.set or []) for c in args.config]
     from softdmp_jax.sweeps import check_inputs
 
-    check_inputs(cfg)  # a bad maze fails here, before anything compiles
+    for cfg in cfgs:
+      check_inputs(cfg)  # a bad maze fails here, before anything compiles
+    if len(cfgs) > 1:
+      from softdmp_jax.deep.sweep import joint_problem
+
+      problem = joint_problem(cfgs)
+      if problem:
+        raise ConfigError(f"these sweeps cannot run as one program: {problem}")
   except (ConfigError, MazeFormatError, LayoutError, FileNotFoundError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   if args.dry_run:
     import json
 
-    print(json.dumps(cfg, indent=2, default=str))
+    print(json.dumps(cfgs[0] if len(cfgs) == 1 else cfgs, indent=2, default=str))
     return 0
   import signal
 
   from softdmp_jax.checkpoint import CheckpointError
-  from softdmp_jax.sweeps import run_sweep
+  from softdmp_jax.sweeps import run_joint_sweeps, run_sweep
 
   def stop(signum, frame):  # SIGTERM (a scheduler, `timeout`): stop like Ctrl-C, keep results
     raise KeyboardInterrupt
 
   signal.signal(signal.SIGTERM, stop)
   try:
-    out = run_sweep(cfg, args.out, progress=not args.no_progress, resume=args.resume)
+    kw = dict(progress=not args.no_progress, resume=args.resume)
+    outs = ([run_sweep(cfgs[0], args.out, **kw)] if len(cfgs) == 1 else
+            run_joint_sweeps(cfgs, args.out, **kw))
   except KeyboardInterrupt:
     print("softdmp: interrupted", file=sys.stderr)
     return 130
   except CheckpointError as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
-  print(f"results: {out}")
+  print(f"results: {', '.join(map(str, outs))}")
   return 0
 
 
@@ -127,8 +137,11 @@ def build_parser() -> argparse.ArgumentParser:
   sp = sub.add_parser("list", help="list the shipped sweep configs")
   sp.set_defaults(fn=_cmd_list)
 
-  sp = sub.add_parser("sweep", help="run one sweep config")
-  sp.add_argument("config", help="a TOML file, or the name of one in sweeps/")
+  sp = sub.add_parser("sweep", help="run a sweep config (several maze sweeps: as one program)")
+  sp.add_argument("config", nargs="+",
+                  help="a TOML file, or the name of one in sweeps/; several maze-learning "
+                  "configs that differ only in maze and per-agent hyperparameters train as "
+                  "one batch of agents (umaze tmaze three_room), each into its own folder")
   sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                   help="override a config value (TOML syntax), repeatable")
   sp.add_argument("--out", default="results", help="results root (default: results/)")

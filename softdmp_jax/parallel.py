@@ -53,13 +53,16 @@ def pad_batch(tree, multiple: int):
   return jax.tree.map(grow, tree), n
 
 
-def sharded(fn: Callable, mesh: Mesh | None = None) -> Callable:
+def sharded(fn: Callable, mesh: Mesh | None = None, donate: tuple[int, ...] = ()) -> Callable:
   """Jit `fn(*batched)` with every input and output leaf split on its leading axis over
   `mesh`. Inputs of any leading size N are padded to the device count and outputs cut
-  back to N; results equal the single-device run."""
+  back to N; results equal the single-device run. donate: positions of inputs whose buffers
+  the outputs may reuse (a training state updated in place: half the memory); the caller
+  must not read a donated input again."""
   mesh = batch_mesh() if mesh is None else mesh
   spec = P(BATCH_AXIS)
-  mapped = jax.jit(jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False))
+  mapped = jax.jit(jax.shard_map(fn, mesh=mesh, in_specs=spec, out_specs=spec, check_vma=False),
+                   donate_argnums=donate)
 
   @functools.wraps(fn)
   def run(*batched):

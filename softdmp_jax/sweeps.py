@@ -61,15 +61,48 @@ def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: boo
   if kind == "maze_learning":
     from softdmp_jax.deep.sweep import run_maze_learning
 
-    extra = run_maze_learning(cfg, task, out_dir, progress, log, resume=resume)
+    extras = run_maze_learning([cfg], [task], [out_dir], out_dir, progress, log, resume=resume)
     if not lead:  # process 0 merges the shards and writes the manifest
       return out_dir
+    extra = extras[0]
   else:
     runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[kind]
     extra = runner(cfg, task, out_dir, progress, log)
   results.save_json(out_dir / "manifest.json",
                     results.manifest(started, time.perf_counter() - t0, extra))
   return out_dir
+
+
+def run_joint_sweeps(cfgs: list[dict], out_root: str | pathlib.Path = "results",
+                     progress: bool = True, log=print, resume: bool = False) -> list[pathlib.Path]:
+  """Run several maze-learning configs as one batch of agents (`deep.sweep.joint_problem`
+  says which may), each robot in its own config's maze; every config gets the results
+  folder, summary, figures and manifest it would get alone. The shared checkpoints live in
+  results/NAME1+NAME2+.../ until the run completes. Returns the results folders."""
+  from softdmp_jax.deep.sweep import joint_problem, run_maze_learning
+
+  problem = joint_problem(cfgs)
+  if problem:
+    raise ValueError(f"these sweeps cannot run as one program: {problem}")
+  root = pathlib.Path(out_root)
+  out_dirs = [root / c["experiment"]["name"] for c in cfgs]
+  layouts = [check_inputs(c) for c in cfgs]
+  if resume and all((d / "manifest.json").is_file() and results.same_config(d / "config.json", c)
+                    for d, c in zip(out_dirs, cfgs)):
+    log(f"{', '.join(map(str, out_dirs))}: already finished with these configs; nothing to resume")
+    return out_dirs
+  work_dir = root / "+".join(c["experiment"]["name"] for c in cfgs)
+  started = dt.datetime.now(dt.timezone.utc)
+  t0 = time.perf_counter()
+  for d, c in zip(out_dirs, cfgs):
+    results.save_json(d / "config.json", c)
+    (d / "manifest.json").unlink(missing_ok=True)
+  extras = run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume=resume)
+  if extras is not None:  # process 0 writes the manifests
+    wall = time.perf_counter() - t0
+    for d, extra in zip(out_dirs, extras):
+      results.save_json(d / "manifest.json", results.manifest(started, wall, extra))
+  return out_dirs
 
 
 # ---------------------------------------------------------------- QVI (Figs 1, 2, 5)

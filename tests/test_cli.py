@@ -56,6 +56,27 @@ def test_maze_learning_config_checks(tmp_path, capsys):
   assert not (tmp_path / "smoke_maze").exists()
 
 
+@pytest.mark.parametrize("configs, fragment", [
+    (["umaze", "smoke_maze"], "env.image_height differs (umaze: 32, smoke_maze: 8)"),
+    (["umaze", "umaze"], "share the name 'umaze'"),
+    (["umaze", "chain_eta"], "chain_eta is a qvi sweep"),
+])
+def test_joint_sweeps_must_share_one_program(tmp_path, capsys, configs, fragment):
+  code = cli.main(["sweep", *configs, "--out", str(tmp_path)])
+  err = capsys.readouterr().err
+  assert code == 2 and fragment in err and err.count("\n") == 1, err
+  assert not any(tmp_path.iterdir())
+
+
+def test_fig7_mazes_may_run_jointly():
+  from softdmp_jax.deep.sweep import joint_problem
+
+  cfgs = [load_config(m) for m in ("umaze", "tmaze", "three_room")]
+  assert joint_problem(cfgs) is None  # three-room's own alpha is a per-agent leaf
+  cfgs[2]["learning"]["n_steps"] = 100
+  assert "learning.n_steps differs" in joint_problem(cfgs)
+
+
 def test_cli_rejects_malformed_maze_before_running(tmp_path, capsys):
   bad = tmp_path / "bad.txt"
   bad.write_text("S..\n.#\n..G\n")

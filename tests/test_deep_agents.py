@@ -3,6 +3,7 @@ the replay buffers, and the smoke maze sweep end to end (sweeps/smoke_maze.toml)
 import csv
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -15,7 +16,7 @@ import optax
 import pytest
 
 from softdmp_jax import cli
-from softdmp_jax.config import load_config
+from softdmp_jax.config import SWEEP_DIR, load_config
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, exploration, module_rewards, td_loss
 from softdmp_jax.deep.networks import FusionQNet
@@ -170,6 +171,32 @@ def test_interrupted_sweep_keeps_its_episodes(tmp_path):
   assert json.loads((out / "manifest.partial.json").read_text())["interrupted"] is True
 
 
+def test_sigterm_inside_a_chunk_finishes_it_and_keeps_the_grid(tmp_path):
+  """SIGTERM (a scheduler, `timeout`) while a chunk runs: the chunk has donated its input
+  state, so the sweep lets it finish, then writes every agent's episodes as partial."""
+  cmd = [sys.executable, "-u", "-m", "softdmp_jax.cli", "sweep", "smoke_maze", "--out",
+         str(tmp_path), "--no-progress", "--set", "learning.n_steps=4000",
+         "--set", "learning.checkpoint_every=0"]
+  proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+  lines = []
+  try:
+    for line in proc.stdout:  # the second chunk starts right after the first one's line
+      lines.append(line)
+      if "chunk 1/20" in line:
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        break
+    rest, _ = proc.communicate(timeout=600)
+  finally:
+    proc.kill()
+  log = "".join(lines) + rest
+  assert proc.returncode == 130, log[-2000:]
+  assert "SIGTERM: stopping after this chunk" in log
+  g = np.load(tmp_path / "smoke_maze" / "agents.partial.npz")
+  assert (g["steps"] == g["steps"][0]).all() and g["steps"][0] in (400, 600), g["steps"]
+  assert (g["count"] > 0).all()
+
+
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
   out = tmp_path_factory.mktemp("results")
@@ -242,9 +269,10 @@ def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
   resumed, full = np.load(out / "agents.npz"), np.load(smoke / "agents.npz")
   for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
     np.testing.assert_array_equal(resumed[k], full[k], err_msg=k)
-  # the last minibatch loss, a mean of 16: seen to differ in the 7th digit in some orders of
-  # the test suite (XLA's CPU reductions), while every episode above is identical
-  np.testing.assert_allclose(resumed["loss"], full["loss"], rtol=1e-5, atol=1e-9)
+  # the last minibatch loss, a mean of 16: seen to differ by up to 1e-8 (on a loss of
+  # 1.3e-4) in some orders of the test suite (XLA's CPU reductions), while every episode
+  # above is identical
+  np.testing.assert_allclose(resumed["loss"], full["loss"], rtol=1e-5, atol=1e-7)
   # a finished sweep is not run again
   assert cli.main(["sweep", "smoke_maze", "--out", str(tmp_path), "--resume"]) == 0
 
@@ -373,3 +401,30 @@ def test_hinted_replay_write_equals_replay_add():
     ours, theirs = step(add_hinted)(ours, x, mask), step(rb.add)(theirs, x, mask)
   chex.assert_trees_all_equal(ours, theirs)
   assert int(theirs.added.sum()) == 28
+
+
+def test_joint_sweep_of_two_mazes_equals_each_alone(tmp_path, smoke):
+  """Two maze sweeps run as one batch of agents (`softdmp sweep A B`) write each its own
+  folder, and the U-maze agents end with the episodes they have when the U-maze runs alone
+  (the `smoke` fixture)."""
+  tmaze = tmp_path / "smoke_tmaze.toml"
+  tmaze.write_text((SWEEP_DIR / "smoke_maze.toml").read_text().replace(
+      'maze = "umaze"', 'maze = "tmaze"'))
+  assert cli.main(["sweep", "smoke_maze", str(tmaze), "--out", str(tmp_path),
+                   "--no-progress"]) == 0
+  joint, alone = np.load(tmp_path / "smoke_maze" / "agents.npz"), np.load(smoke / "agents.npz")
+  for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
+    np.testing.assert_array_equal(joint[k], alone[k], err_msg=k)
+  # the last minibatch loss: the joint program has another batch size, so XLA's CPU kernels
+  # round differently and the parameters drift apart in the last digits (seen: up to 0.3% of
+  # the loss, depending on the order of the test suite), while every action and episode
+  # above is the same
+  np.testing.assert_allclose(joint["loss"], alone["loss"], rtol=1e-2, atol=1e-6)
+  other = np.load(tmp_path / "smoke_tmaze" / "agents.npz")
+  assert len(other["count"]) == len(alone["count"]) and (other["steps"] == 600).all()
+  assert not np.array_equal(other["length"], alone["length"])  # a different maze
+  for name in ("smoke_maze", "smoke_tmaze"):
+    manifest = json.loads((tmp_path / name / "manifest.json").read_text())
+    assert manifest["timing"]["joint"] == ["smoke_maze", "smoke_tmaze"]
+    assert (tmp_path / name / "scatter.png").is_file()
+  assert not (tmp_path / "smoke_maze+smoke_tmaze").exists()  # the shared checkpoints are gone

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from softdmp_jax.envs import sensors
-from softdmp_jax.envs.layout import ROBOT, ROBOT_MAZES, LayoutError, load_layout
+from softdmp_jax.envs.layout import (MAZE_DIR, ROBOT, ROBOT_MAZES, LayoutError, load_layout,
+                                     scene_mjcf)
 from softdmp_jax.envs.maze_env import make_env
 
 
@@ -250,3 +251,50 @@ def test_vmap_equals_loop_truncation_and_shapes():
   assert float(o["lidar"].min()) >= 0.12 and float(o["lidar"].max()) <= 3.5
   assert env.num_actions == 5 and env.lidar_angles.shape == (24,)
   assert batch.reward.dtype == jnp.float32 and batch.done.dtype == jnp.bool_
+
+
+def test_several_mazes_in_one_env_equal_each_alone():
+  """One env of two mazes (walls padded to one count, geometry picked per robot) steps each
+  robot as that maze's own env does, wall contacts included; the padding walls are out of
+  reach and out of sight."""
+  kw = dict(image_size=(6, 8), obs_keys=("lidar", "image", "goal"), n_beams=8)
+  names = ("umaze", "three_room")
+  both = make_env(list(names), **kw)
+  assert both.num_mazes == 2 and both.mj_models[0].ngeom == both.mj_models[1].ngeom
+  actions = jnp.asarray(np.concatenate([np.full((180, 2), 2),
+                                        np.random.default_rng(1).integers(0, 5, (20, 2))]))
+  keys = jax.random.split(jax.random.key(3), 2)
+
+  def roll(e, mazes, k, acts):
+    def run(k, acts):
+      s = jax.vmap(e.reset)(k, mazes)
+      return jax.lax.scan(lambda st, a: (jax.vmap(e.step)(st, a),) * 2, s, acts)[1]
+    return jax.jit(run)(k, acts)
+
+  joint = roll(both, jnp.arange(2), keys, actions)
+  assert (np.asarray(joint.info["maze"]) == [0, 1]).all()
+  for i, name in enumerate(names):
+    alone = roll(make_env(name, **kw), jnp.zeros(1, jnp.int32), keys[i:i + 1], actions[:, i:i + 1])
+    pick = lambda x: np.asarray(x)[:, i]
+    # The padded model's extra (inactive) contact rows change float32 rounding, and sliding
+    # along a wall amplifies it, as between MJX and the C engine (seen: 1.2e-3 m at most)
+    free = slice(0, 40)  # before the first contact: equal to rounding
+    np.testing.assert_allclose(pick(joint.data.qpos)[free], np.asarray(alone.data.qpos)[free, 0],
+                               atol=1e-5)
+    np.testing.assert_allclose(pick(joint.data.qpos), np.asarray(alone.data.qpos)[:, 0],
+                               atol=5e-3)
+    np.testing.assert_allclose(pick(joint.obs["lidar"]), np.asarray(alone.obs["lidar"])[:, 0],
+                               atol=1e-2)
+    assert np.mean(pick(joint.obs["image"]) != np.asarray(alone.obs["image"])[:, 0]) < 0.05
+    touched = pick(joint.info["collision"])
+    assert np.mean(touched == np.asarray(alone.info["collision"])[:, 0]) > 0.97
+    assert touched.sum() > 5, "the path must press against walls"
+
+
+def test_mazes_stepped_together_need_one_wall_height(tmp_path):
+  text = (MAZE_DIR / "umaze.txt").read_text().replace("wall_height = 0.5", "wall_height = 0.3")
+  (tmp_path / "low.txt").write_text(text)
+  with pytest.raises(ValueError, match="one wall_height"):
+    make_env(["umaze", str(tmp_path / "low.txt")])
+  with pytest.raises(ValueError, match="more than n_walls"):
+    scene_mjcf(load_layout("tmaze"), n_walls=2)

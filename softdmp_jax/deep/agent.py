@@ -55,7 +55,9 @@ class DeepHParams:
   """One agent's hyperparameters, all traced (a batch of agents: a leading axis on each).
 
   eta, alpha, gamma: [2], modules [Q+, Q-] (SQL: [Q, unused]). epsilon: final exploration
-  probability. kind: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (KINDS).
+  probability. kind: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (KINDS). maze: int32, the
+  index of the agent's maze in an env of several (`make_env([...])`; 0 in a one-maze env), so
+  one program can train on several mazes at once.
   """
 
   eta: jax.Array
@@ -63,6 +65,7 @@ class DeepHParams:
   gamma: jax.Array
   epsilon: jax.Array
   kind: jax.Array
+  maze: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -214,7 +217,7 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
       raise ValueError(f"one agent's hyperparameters need eta of shape (2,) and a scalar "
                        f"kind, got {hp.eta.shape} and {hp.kind.shape}")
     k_env, k_net, k_agent = jax.random.split(key, 3)
-    env_state = env.reset(k_env)
+    env_state = env.reset(k_env, hp.maze)
     params = per_module(net.init, (0, None))(jax.random.split(k_net, 2), env_state.obs)
     example = {"obs": env_state.obs, "action": jnp.int32(0), "reward": jnp.float32(0),
                "next_obs": env_state.obs, "terminal": jnp.asarray(False)}
@@ -304,11 +307,12 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
 
 def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.025,
                 alpha_minus=0.001, gamma=0.9, gamma_plus=0.99, gamma_minus=0.9,
-                epsilon=0.05) -> DeepHParams:
+                epsilon=0.05, maze=0) -> DeepHParams:
   """Hyperparameters of one of the paper's methods, any batch shape (arrays broadcast);
   defaults are the paper's U-maze/T-maze settings (Section V.C). dqn and dmp fix their etas
   to +inf and (+inf, -inf). For SQL/DQN, alpha and gamma are its own; for the MaxPain
-  methods alpha and gamma_plus are Q+'s, alpha_minus and gamma_minus Q-'s."""
+  methods alpha and gamma_plus are Q+'s, alpha_minus and gamma_minus Q-'s. maze: the maze
+  index in an env of several."""
   if method not in METHODS:
     raise ValueError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
   inf = lambda like: jnp.full(jnp.shape(like) if like is not None else (), jnp.inf)
@@ -324,8 +328,10 @@ def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.02
   elif eta_plus is None or eta_minus is None:
     raise ValueError(f"{method} needs eta_plus and eta_minus")
   hp = HParams.maxpain(eta_plus, eta_minus, alpha, alpha_minus, gamma_plus, gamma_minus, epsilon)
+  shape = hp.epsilon.shape
   return DeepHParams(eta=hp.eta, alpha=hp.alpha, gamma=hp.gamma, epsilon=hp.epsilon,
-                     kind=jnp.full(hp.epsilon.shape, kind, jnp.int32))
+                     kind=jnp.full(shape, kind, jnp.int32),
+                     maze=jnp.broadcast_to(jnp.asarray(maze, jnp.int32), shape))
 
 
 def stack_hparams(hps: list[DeepHParams]) -> DeepHParams:

@@ -1,7 +1,11 @@
 """Run a `maze_learning` sweep (paper Fig 7): every configuration x seed on one maze.
 
 The whole grid (all methods, etas and seeds) is one batch of agents in one compiled program
-(`deep.agent`), run in chunks with a progress bar. When it finishes, or is interrupted
+(`deep.agent`), run in chunks with a progress bar. Several sweeps that differ only in their
+maze and per-agent hyperparameters (the three Fig 7 mazes) can run as one batch too, each
+robot in its own maze (`run_maze_learning` with several configs, `softdmp sweep umaze tmaze
+three_room`): a GPU stepping a few hundred robots is bound by kernel launches, so the joint
+batch costs little more than one maze's, and each sweep still gets its own results folder. When it finishes, or is interrupted
 (Ctrl-C, or SIGTERM from a batch scheduler or `timeout`), every agent's episodes so far go to
 agents.npz (agents.partial.npz if interrupted) and the summary and figures are drawn from
 them, so an interrupted run still shows what it learned.
@@ -11,6 +15,8 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import signal
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -30,11 +36,12 @@ from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
 METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
 
 
-def build_env(env_cfg: dict):
-  """The env of a config's [env] section, with the transition's final observation on."""
+def build_env(env_cfg: dict, mazes=None):
+  """The env of a config's [env] section, with the transition's final observation on;
+  `mazes` (a list of names) makes one env of several mazes instead of [env].maze."""
   h, w = env_cfg["image_height"], env_cfg["image_width"]
   camera = h > 0
-  return make_env(env_cfg["maze"], n_beams=env_cfg["n_beams"],
+  return make_env(env_cfg["maze"] if mazes is None else mazes, n_beams=env_cfg["n_beams"],
                   image_size=(h, w) if camera else None,
                   obs_keys=("lidar", "image") if camera else ("lidar",),
                   lidar_noise=env_cfg["lidar_noise"],
@@ -51,8 +58,9 @@ def deep_config(learning: dict) -> DeepConfig:
   return DeepConfig(**{k: learning[k] for k in keys})
 
 
-def grid_hparams(runs: list[dict], seeds: int, learning: dict) -> DeepHParams:
-  """The (run x seed) hyperparameters of a sweep; a run's own value wins over [learning]."""
+def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) -> DeepHParams:
+  """The (run x seed) hyperparameters of a sweep; a run's own value wins over [learning].
+  maze: the sweep's index in an env of several mazes."""
   def pick(run, key, default):
     return np.full(seeds, default if run.get(key) is None else run[key], np.float32)
 
@@ -68,7 +76,7 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict) -> DeepHParams:
         gamma=pick(run, "gamma", learning["gamma"]),
         gamma_plus=pick(run, "gamma", learning["gamma_plus"]),
         gamma_minus=pick(run, "gamma_minus", learning["gamma_minus"]),
-        epsilon=np.full(seeds, learning["epsilon"], np.float32)))
+        epsilon=np.full(seeds, learning["epsilon"], np.float32), maze=maze))
   return stack_hparams(hps)
 
 
@@ -85,17 +93,18 @@ def _agent_arrays(state, n, labels) -> dict:
           **{k: get(getattr(ep, k)) for k in EPISODE_FIELDS}}
 
 
-def _train(cfg, env, hp, keys, labels, work_dir, progress, log, resume):
+def _train(cfg, learning, env, hp, keys, labels, work_dir, progress, log, resume):
   """Train one batch of agents (the grid, or this process's share of it) in chunks, with
-  checkpoints in work_dir/checkpoint. Returns (agent arrays, timing, interrupted)."""
-  learning = cfg["learning"]
+  checkpoints in work_dir/checkpoint (checked against `cfg`; `learning` is its section the
+  program follows). Returns (agent arrays, timing, interrupted)."""
   n_dev = batch_mesh().size
   dcfg = deep_config(learning)
   trainer = make_train(env, dcfg)
   (hp, keys), n = pad_batch((hp, keys), n_dev)
   log(f"  {n} agents in one program, {learning['n_steps']} control steps each, {n_dev} "
       f"device(s)")
-  init, chunk = sharded(trainer.init), sharded(trainer.chunk)
+  # the chunk updates the grid's state in place: a maze grid's replay is about 11 GB
+  init, chunk = sharded(trainer.init), sharded(trainer.chunk, donate=(0,))
   t = time.perf_counter()
   with ThreadPoolExecutor(2) as pool:  # XLA compiles on host threads: overlap the two
     init_c = pool.submit(compile_sharded, init, keys, hp)
@@ -120,22 +129,29 @@ def _train(cfg, env, hp, keys, labels, work_dir, progress, log, resume):
              disable=not progress, leave=True, initial=start, total=dcfg.num_chunks)
   chunk_s, save_s, interrupted = [], 0.0, False
   try:
-    for c in bar:
-      t = time.perf_counter()
-      state = chunk_c(state, hp)
-      jax.block_until_ready(state.t)
-      chunk_s.append(time.perf_counter() - t)
-      done = np.asarray(jax.device_get(state.episodes.count))[:n]
-      bar.set_postfix(episodes=int(done.sum()), loss=f"{float(np.mean(state.loss[:n])):.3g}")
-      if not progress:
-        log(f"  chunk {c + 1}/{dcfg.num_chunks}: {chunk_s[-1]:.1f} s, "
-            f"{int(done.sum())} episodes finished")
-      if every and (c + 1) % every == 0 and c + 1 < dcfg.num_chunks:
+    with StopAfterChunk(log) as stop:
+      for c in bar:
         t = time.perf_counter()
-        ckpt.save(c + 1, state)
-        save_s += time.perf_counter() - t
+        state = chunk_c(state, hp)
+        jax.block_until_ready(state.t)
+        chunk_s.append(time.perf_counter() - t)
+        done = np.asarray(jax.device_get(state.episodes.count))[:n]
+        bar.set_postfix(episodes=int(done.sum()), loss=f"{float(np.mean(state.loss[:n])):.3g}")
+        if not progress:
+          log(f"  chunk {c + 1}/{dcfg.num_chunks}: {chunk_s[-1]:.1f} s, "
+              f"{int(done.sum())} episodes finished")
+        if every and (c + 1) % every == 0 and c + 1 < dcfg.num_chunks:
+          t = time.perf_counter()
+          ckpt.save(c + 1, state)
+          save_s += time.perf_counter() - t
+        if stop.requested and c + 1 < dcfg.num_chunks:
+          raise KeyboardInterrupt
   except KeyboardInterrupt:
     interrupted = True
+    if state.t.is_deleted():  # a second signal stopped a chunk whose input it had donated
+      log(f"  stopped inside a chunk: its episodes are lost; resume from the newest "
+          f"checkpoint (chunk {ckpt.latest() or 0}) with --resume")
+      raise
   finally:
     ckpt.close()
   steps_done = int(np.asarray(jax.device_get(state.t))[0])
@@ -151,6 +167,34 @@ def _train(cfg, env, hp, keys, labels, work_dir, progress, log, resume):
         f"({timing['agent_steps_per_s']:.0f} agent-steps/s, {timing['batched_step_ms']:.2f} "
         f"ms per batched step)")
   return _agent_arrays(state, n, labels), timing, interrupted
+
+
+class StopAfterChunk:
+  """While active, the first SIGINT or SIGTERM only sets `requested`: the chunk running on
+  the device finishes (it has donated its input state, so stopping inside it would lose the
+  grid) and the caller stops after it. A second signal interrupts at once. Outside the main
+  thread, where Python cannot take signals, it does nothing."""
+
+  SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+  def __init__(self, log=print):
+    self.log, self.requested, self._old = log, False, {}
+
+  def _handle(self, signum, frame):
+    if self.requested:
+      raise KeyboardInterrupt
+    self.requested = True
+    self.log(f"  {signal.Signals(signum).name}: stopping after this chunk (again to stop now)")
+
+  def __enter__(self):
+    if threading.current_thread() is threading.main_thread():
+      self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+    return self
+
+  def __exit__(self, *exc):
+    for s, handler in self._old.items():
+      signal.signal(s, handler)
+    return False
 
 
 def _shard_dir(out_dir, process: int):
@@ -176,22 +220,68 @@ def _load_shards(out_dir, count) -> tuple[dict, dict]:
   return agents, timing
 
 
-def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False):
-  learning, seeds, runs = cfg["learning"], cfg["learning"]["seeds"], cfg["run"]
-  env = build_env(cfg["env"])
-  seed_keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.key(learning["seed"]), j))(
-      jnp.arange(seeds))  # seed j: the same key in every configuration
-  hp, keys = grid_hparams(runs, seeds, learning), jnp.tile(seed_keys, len(runs))
-  labels = np.repeat([r["label"] for r in runs], seeds)
+# Settings one compiled program shares: sweeps run jointly must agree on these.
+JOINT_ENV_EXEMPT = ("maze",)
+JOINT_LEARNING_KEYS = ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
+                       "train_every", "target_every", "explore_steps", "optimizer",
+                       "max_grad_norm", "huber_delta", "max_episodes", "hidden",
+                       "checkpoint_every")
+
+
+def joint_problem(cfgs: list[dict]) -> str | None:
+  """Why these maze-learning configs cannot run as one program, or None if they can: they
+  must differ only in [env].maze, [experiment], [[run]] and per-agent hyperparameters
+  (alpha, gamma, epsilon, seeds, seed, smooth), and name different results folders."""
+  first = cfgs[0]
+  names = [c["experiment"]["name"] for c in cfgs]
+  if len(set(names)) < len(names):
+    return f"two sweeps share the name {max(names, key=names.count)!r} (one results folder)"
+  for c in cfgs:
+    if c["experiment"]["kind"] != "maze_learning":
+      return f"{c['experiment']['name']} is a {c['experiment']['kind']} sweep; only " \
+             "maze_learning sweeps run jointly"
+  for c in cfgs[1:]:
+    for key in sorted(set(first["env"]) | set(c["env"])):
+      if key not in JOINT_ENV_EXEMPT and first["env"].get(key) != c["env"].get(key):
+        return (f"env.{key} differs ({names[0]}: {first['env'].get(key)!r}, "
+                f"{c['experiment']['name']}: {c['env'].get(key)!r}); one program needs one")
+    for key in JOINT_LEARNING_KEYS:
+      if first["learning"].get(key) != c["learning"].get(key):
+        return (f"learning.{key} differs ({names[0]}: {first['learning'].get(key)!r}, "
+                f"{c['experiment']['name']}: {c['learning'].get(key)!r}); one program needs one")
+  return None
+
+
+def run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume: bool = False):
+  """Train the grids of `cfgs` (one or several maze-learning configs that `joint_problem`
+  accepts) as one batch of agents, and write each config's results to its out_dir.
+  work_dir holds checkpoints and shards (the out_dir itself for one config). Returns one
+  manifest extra per config (None on processes other than 0)."""
+  learning = cfgs[0]["learning"]
+  env = build_env(cfgs[0]["env"], [c["env"]["maze"] for c in cfgs] if len(cfgs) > 1 else None)
+  hps, keys, labels, parts = [], [], [], []
+  for i, c in enumerate(cfgs):
+    seeds, runs = c["learning"]["seeds"], c["run"]
+    seed_keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.key(c["learning"]["seed"]), j))(
+        jnp.arange(seeds))  # seed j: the same key in every configuration
+    hps.append(grid_hparams(runs, seeds, c["learning"], maze=i))
+    keys.append(jnp.tile(seed_keys, len(runs)))
+    labels.append(np.repeat([r["label"] for r in runs], seeds))
+    parts.append(slice(sum(len(x) for x in labels[:-1]), sum(len(x) for x in labels)))
+    log(f"maze learning on {layouts[i].name}: {len(runs)} configurations x {seeds} seeds = "
+        f"{len(labels[-1])} agents")
+  hp, keys, labels = stack_hparams(hps), jnp.concatenate(keys), np.concatenate(labels)
+  joint = len(cfgs) > 1
+  cfg = {"joint": cfgs} if joint else cfgs[0]  # what the checkpoints are checked against
+  if joint:
+    log(f"  the {len(cfgs)} mazes run as one batch of {len(labels)} agents")
   total, procs, me = len(labels), jax.process_count(), jax.process_index()
-  log(f"maze learning on {layout.name}: {len(runs)} configurations x {seeds} seeds = {total} "
-      f"agents")
   if procs == 1:
-    agents, timing, interrupted = _train(cfg, env, hp, keys, labels, out_dir, progress, log,
-                                         resume)
+    agents, timing, interrupted = _train(cfg, learning, env, hp, keys, labels, work_dir,
+                                         progress, log, resume)
   else:  # this process's share of the grid, written under shards/; process 0 merges
     part = distributed.share(total)
-    work = _shard_dir(out_dir, me)
+    work = _shard_dir(work_dir, me)
     log(f"  process {me} of {procs}: agents {part.start}-{part.stop - 1}")
     finished = work / "timing.json"  # written last: the share is complete
     if resume and finished.is_file() and results.same_config(work / "config.json", cfg):
@@ -199,8 +289,8 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
       interrupted = False
     else:
       sub = jax.tree.map(lambda x: x[part], (hp, keys))
-      agents, timing, interrupted = _train(cfg, env, *sub, labels[part], work, progress, log,
-                                           resume)
+      agents, timing, interrupted = _train(cfg, learning, env, *sub, labels[part], work,
+                                           progress, log, resume)
       if not interrupted:
         results.save_npz(work / "agents.npz", **agents)
         results.save_json(work / "config.json", cfg)
@@ -211,19 +301,28 @@ def run_maze_learning(cfg, layout, out_dir, progress, log, resume: bool = False)
       log(f"  process {me} interrupted at step {timing['steps_done']}; resume every process "
           f"with --resume (newest checkpoint: chunk {timing['newest_checkpoint']})")
       raise KeyboardInterrupt
-    distributed.barrier(f"softdmp-{cfg['experiment']['name']}-shards")
+    distributed.barrier(f"softdmp-{'+'.join(c['experiment']['name'] for c in cfgs)}-shards")
     if me != 0:
       return None
-    agents, timing = _load_shards(out_dir, procs)
+    agents, timing = _load_shards(work_dir, procs)
     log(f"  merged the {procs} processes' shards: {timing['agents']} agents")
-  extra = _report(cfg, layout, out_dir, agents, timing, interrupted, log)
+  if joint:
+    timing = {**timing, "joint": [c["experiment"]["name"] for c in cfgs]}
+  extras = [_report(c, layouts[i], out_dirs[i], {k: v[parts[i]] for k, v in agents.items()},
+                    timing, interrupted, log) for i, c in enumerate(cfgs)]
   if interrupted:
     raise KeyboardInterrupt
-  shutil.rmtree(out_dir / "checkpoint", ignore_errors=True)  # the results are complete
-  shutil.rmtree(out_dir / "shards", ignore_errors=True)
-  (out_dir / "agents.partial.npz").unlink(missing_ok=True)
-  (out_dir / "manifest.partial.json").unlink(missing_ok=True)
-  return extra
+  for d in {work_dir, *out_dirs}:
+    shutil.rmtree(d / "checkpoint", ignore_errors=True)  # the results are complete
+    shutil.rmtree(d / "shards", ignore_errors=True)
+  for d in out_dirs:
+    (d / "agents.partial.npz").unlink(missing_ok=True)
+    (d / "manifest.partial.json").unlink(missing_ok=True)
+  if joint:
+    (work_dir / "config.json").unlink(missing_ok=True)
+    if work_dir.is_dir() and not any(work_dir.iterdir()):
+      work_dir.rmdir()
+  return extras
 
 
 def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:

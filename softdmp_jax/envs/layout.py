@@ -166,7 +166,8 @@ def merge_walls(grid, cell: float, wall: float) -> np.ndarray:
   return np.asarray(boxes, np.float64).reshape(-1, 4)
 
 
-def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 20) -> str:
+def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 20,
+               n_walls: int | None = None, model_name: str | None = None) -> str:
   """MJCF of the maze (floor, merged walls, red goal post) and the robot.
 
   The robot is a planar base (slide x, slide y, hinge yaw) driven by velocity actuators; its
@@ -180,22 +181,32 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 
   rounding (3e-6 over 320 wall-pressing steps; tests/test_maze_env.py); at 10 they drift to
   twice the distance from MuJoCo's float64 C engine (5.6e-3 rad against 2.9e-3). The C
   engine converges within 10 either way.
+
+  n_walls pads the walls to that many boxes with small ones 100 m outside the maze, which the
+  robot never reaches, so that the scenes of several mazes have one model structure and one
+  MJX program steps them all (`maze_env.MazeEnv` with several layouts); model_name then
+  gives them one name too (MuJoCo's name tables are part of the structure).
   """
   r = ROBOT
   x0, x1, y0, y1 = layout.extent
   cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
   size = max(x1 - x0, y1 - y0) / 2 + 1.0
+  boxes = [tuple(b) for b in layout.boxes]
+  if n_walls is not None:
+    if n_walls < len(boxes):
+      raise ValueError(f"{layout.name} has {len(boxes)} walls, more than n_walls={n_walls}")
+    boxes += [(x1 + 100.0 + 2.0 * i, y1 + 100.0, 0.1, 0.1) for i in range(n_walls - len(boxes))]
   walls = "\n".join(
       f'    <geom name="wall{i}" type="box" pos="{b[0]:.6g} {b[1]:.6g} {layout.wall_height / 2:.6g}" '
       f'size="{b[2]:.6g} {b[3]:.6g} {layout.wall_height / 2:.6g}" material="wall" '
       f'contype="1" conaffinity="2" friction="{WALL_FRICTION} 0.005 0.0001" group="1"/>'
-      for i, b in enumerate(layout.boxes))
+      for i, b in enumerate(boxes))
   zc = r["ground_clearance"] + r["height"] / 2
   inertia_z = r["mass"] * (r["length"] ** 2 + r["width"] ** 2) / 12
   rgba = lambda k: " ".join(f"{v:.3g}" for v in COLORS[k]) + " 1"
   lx, ly, lz = r["lidar_pos"]
   camx, camy, camz = r["camera_pos"]
-  return f"""<mujoco model="turtlebot3_{layout.name}">
+  return f"""<mujoco model="{model_name or 'turtlebot3_' + layout.name}">
   <compiler angle="radian"/>
   <option timestep="{timestep}" integrator="implicitfast" ls_iterations="{ls_iterations}"/>
   <asset>

@@ -4,12 +4,14 @@
 action)`, jit-able and vmappable across thousands of robots. Physics: a planar base (slide x,
 slide y, hinge yaw) with velocity actuators, steered every substep to the differential-drive
 velocities of the chosen action (v along the heading, omega about z); `substeps` MJX steps in
-a `lax.scan` make one control period. Rewards (NOTES.md): +5 on reaching the goal (absorbing),
+a `lax.scan` make one control period. One env may hold several mazes, each robot in one of
+them (so one program trains on all three at once). Rewards (NOTES.md): +5 on reaching the goal (absorbing),
 -0.5 for every control step in which the chassis touched a wall (the episode goes on).
 """
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import flax.struct
 import jax
@@ -99,7 +101,7 @@ class State:
   """data: the mjx.Data; obs: dict of observations; reward, done (reached the goal: absorbing),
   truncated (hit max_episode_steps) of the last step; metrics: the current episode so far
   (episode_length, collisions, success; zeros after an auto-reset); info: collision (this
-  step touched a wall), key, episode_metrics (the episode the last step belonged to,
+  step touched a wall), key, maze (the layout's index), episode_metrics (the episode the last step belonged to,
   so its final values on the step that ends it), final_obs (if enabled)."""
 
   data: mjx.Data
@@ -111,28 +113,65 @@ class State:
   info: dict
 
 
+def _stacked_differences(models) -> dict:
+  """{leaf index: the leaf of every model stacked} for the leaves where the models differ.
+  Models of one structure only (scene_mjcf's n_walls): leaves of other shapes are an error.
+  (Treedefs holding numpy arrays do not compare equal across models, hence the shapes.)"""
+  flat = [jax.tree.flatten(m) for m in models]
+  shapes = [[(np.shape(x), np.asarray(x).dtype) for x in leaves] for leaves, _ in flat]
+  if any(s != shapes[0] for s in shapes[1:]):
+    raise ValueError("the mazes' MJX models differ in structure; pad them to one wall count")
+  out = {}
+  for i, first in enumerate(flat[0][0]):
+    each = [np.asarray(leaves[i]) for leaves, _ in flat]
+    if any(x.shape != each[0].shape or not np.array_equal(x, each[0]) for x in each[1:]):
+      out[i] = jnp.stack(each)
+  return out
+
+
 def _zero_metrics() -> dict:
   return {"episode_length": jnp.asarray(0, jnp.int32), "collisions": jnp.asarray(0, jnp.int32),
           "success": jnp.asarray(False)}
 
 
 class MazeEnv:
-  """A maze with one robot; see `make_env`."""
+  """A maze with one robot; see `make_env`. Built from several layouts, it is one env whose
+  every robot lives in one of them: `reset(key, maze)` picks the layout by index, and one
+  vmapped program steps robots of all the mazes together (the walls are padded to one count,
+  so the MJX models share a structure and differ only in geometry)."""
 
-  def __init__(self, layout: MazeLayout, options: MazeOptions):
-    self.layout = layout
+  def __init__(self, layouts, options: MazeOptions):
+    layouts = (layouts,) if isinstance(layouts, MazeLayout) else tuple(layouts)
+    if not layouts:
+      raise ValueError("MazeEnv needs at least one layout")
+    heights = {l.wall_height for l in layouts}
+    if len(heights) > 1:
+      raise ValueError(f"mazes stepped together need one wall_height, got {sorted(heights)}")
+    self.layouts, self.layout = layouts, layouts[0]
     self.options = options
-    self.mj_model = mujoco.MjModel.from_xml_string(scene_mjcf(layout, options.timestep,
-                                                                options.ls_iterations))
+    n_walls = max(len(l.boxes) for l in layouts) if len(layouts) > 1 else None
+    name = "turtlebot3_" + "+".join(l.name for l in layouts) if n_walls else None
+    self.mj_models = tuple(mujoco.MjModel.from_xml_string(
+        scene_mjcf(l, options.timestep, options.ls_iterations, n_walls, name)) for l in layouts)
+    self.mj_model = self.mj_models[0]
     # this process's device: in a multi-process run jax.devices()[0] may be another's
-    self.mjx_model = mjx.put_model(self.mj_model, device=jax.local_devices()[0])
+    put = lambda m: mjx.put_model(m, device=jax.local_devices()[0])
+    self.mjx_model = put(self.mj_model)
+    self._geometry = _stacked_differences([put(m) for m in self.mj_models])
     self.num_actions = len(options.angular_velocities)
     self.lidar_angles = np.linspace(0.0, 2 * np.pi, options.n_beams, endpoint=False,
                                     dtype=np.float32)
-    self.scene = sensors.Scene(walls=jnp.asarray(layout.boxes, jnp.float32),
-                               wall_height=layout.wall_height,
-                               goal=jnp.asarray(layout.goal, jnp.float32),
-                               goal_radius=GOAL_RADIUS, goal_height=GOAL_HEIGHT)
+    # the sensors' walls padded by repeating a maze's first wall, which changes no ray's hit
+    n_box = max(len(l.boxes) for l in layouts)
+    walls = np.stack([np.concatenate([l.boxes, np.repeat(l.boxes[:1], n_box - len(l.boxes), 0)])
+                      for l in layouts])
+    self._scenes = sensors.Scene(walls=jnp.asarray(walls, jnp.float32),
+                                 wall_height=layouts[0].wall_height,
+                                 goal=jnp.asarray([l.goal for l in layouts], jnp.float32),
+                                 goal_radius=GOAL_RADIUS, goal_height=GOAL_HEIGHT)
+    self.scene = self._scenes.replace(walls=self._scenes.walls[0], goal=self._scenes.goal[0])
+    self._starts = jnp.asarray([l.start for l in layouts], jnp.float32)
+    self._headings = jnp.asarray([l.start_heading for l in layouts], jnp.float32)
     lidar_site = self.mj_model.site("lidar")
     cam_site = self.mj_model.site("camera")
     self._lidar_offset = jnp.asarray(lidar_site.pos, jnp.float32)
@@ -143,6 +182,25 @@ class MazeEnv:
       h, w = options.image_size
       self._camera_rays = jnp.asarray(sensors.camera_rays(h, w, options.hfov))
 
+  @property
+  def num_mazes(self) -> int:
+    return len(self.layouts)
+
+  def maze_scene(self, maze) -> sensors.Scene:
+    """The sensors' scene of maze index `maze` (the only one of a one-maze env)."""
+    if self.num_mazes == 1:
+      return self.scene
+    return self._scenes.replace(walls=self._scenes.walls[maze], goal=self._scenes.goal[maze])
+
+  def maze_model(self, maze) -> mjx.Model:
+    """The MJX model of maze index `maze`: the shared model with that maze's geometry."""
+    if self.num_mazes == 1:
+      return self.mjx_model
+    leaves, treedef = jax.tree.flatten(self.mjx_model)
+    for i, stacked in self._geometry.items():
+      leaves[i] = stacked[maze]
+    return jax.tree.unflatten(treedef, leaves)
+
   # ----------------------------------------------------------------- pieces
 
   def _sensor_origin(self, qpos, offset):
@@ -150,79 +208,90 @@ class MazeEnv:
     return jnp.stack([qpos[0] + c * offset[0] - s * offset[1],
                       qpos[1] + s * offset[0] + c * offset[1], offset[2]])
 
-  def lidar(self, qpos, key=None):
+  def lidar(self, qpos, key=None, maze=0):
     """Ranges [n_beams] in [lidar_min, lidar_max]; Gaussian noise if configured."""
     o = self.options
-    raw = sensors.lidar_scan(self.scene, self._sensor_origin(qpos, self._lidar_offset), qpos[2],
+    raw = sensors.lidar_scan(self.maze_scene(maze), self._sensor_origin(qpos, self._lidar_offset), qpos[2],
                              jnp.asarray(self.lidar_angles))
     if o.lidar_noise > 0 and key is not None:
       raw = raw + o.lidar_noise * jax.random.normal(key, raw.shape)
     return jnp.clip(raw, o.lidar_min, o.lidar_max)
 
-  def camera(self, qpos):
+  def camera(self, qpos, maze=0):
     """First-person RGB uint8 [H, W, 3] and depth [H, W]."""
     h, w = self.options.image_size
-    return sensors.camera_image(self.scene, self._sensor_origin(qpos, self._camera_offset),
+    return sensors.camera_image(self.maze_scene(maze), self._sensor_origin(qpos, self._camera_offset),
                                 qpos[2], self._camera_rays, h, w, COLORS)
 
-  def wall_distance(self, qpos) -> jax.Array:
+  def wall_distance(self, qpos, maze=0) -> jax.Array:
     """Signed distance from the chassis sphere to the nearest wall (< 0: touching)."""
-    b = self.scene.walls
+    b = self.maze_scene(maze).walls
     dx = jnp.maximum(jnp.abs(qpos[0] - b[:, 0]) - b[:, 2], 0.0)
     dy = jnp.maximum(jnp.abs(qpos[1] - b[:, 1]) - b[:, 3], 0.0)
     return jnp.min(jnp.sqrt(dx * dx + dy * dy)) - ROBOT["collision_radius"]
 
-  def goal_distance(self, qpos) -> jax.Array:
-    return jnp.hypot(qpos[0] - self.scene.goal[0], qpos[1] - self.scene.goal[1])
+  def goal_distance(self, qpos, maze=0) -> jax.Array:
+    goal = self.maze_scene(maze).goal
+    return jnp.hypot(qpos[0] - goal[0], qpos[1] - goal[1])
 
-  def observe(self, data, key=None) -> dict:
+  def observe(self, data, key=None, maze=0) -> dict:
     qpos = data.qpos
     out = {}
     for k in self.options.obs_keys:
       if k == "lidar":
-        out[k] = self.lidar(qpos, key)
+        out[k] = self.lidar(qpos, key, maze)
       elif k == "image":
-        out[k] = self.camera(qpos)[0]
+        out[k] = self.camera(qpos, maze)[0]
       elif k == "pose":
         out[k] = jnp.stack([qpos[0], qpos[1], jnp.cos(qpos[2]), jnp.sin(qpos[2])])
       elif k == "goal":
-        dx, dy = self.scene.goal[0] - qpos[0], self.scene.goal[1] - qpos[1]
+        goal = self.maze_scene(maze).goal
+        dx, dy = goal[0] - qpos[0], goal[1] - qpos[1]
         bearing = jnp.arctan2(dy, dx) - qpos[2]
         out[k] = jnp.stack([jnp.hypot(dx, dy), jnp.cos(bearing), jnp.sin(bearing)])
     return out
 
-  def physics(self, data, action):
+  def physics(self, data, action, maze=0):
     """One control period: substeps of MJX, steering every substep to the action's
     (v, omega). Returns (data, touched): touched if the chassis met a wall at any substep."""
     v, w = self._actions[action, 0], self._actions[action, 1]
+    model = self.maze_model(maze)
 
     def substep(d, _):
       th = d.qpos[2]
       d = d.replace(ctrl=jnp.stack([v * jnp.cos(th), v * jnp.sin(th), w]))
-      d = mjx.step(self.mjx_model, d)
-      return d, self.wall_distance(d.qpos) < 0.0
+      d = mjx.step(model, d)
+      return d, self.wall_distance(d.qpos, maze) < 0.0
 
     data, touched = jax.lax.scan(substep, data, None, length=self.options.substeps)
     return data, jnp.any(touched)
 
-  def _start_qpos(self, key):
+  def _start_qpos(self, key, maze=0):
     o = self.options
     k_xy, k_h = jax.random.split(key)
-    xy = jnp.asarray(self.layout.start) + jax.random.uniform(
+    if self.num_mazes == 1:
+      start, start_heading = jnp.asarray(self.layout.start), self.layout.start_heading
+    else:
+      start, start_heading = self._starts[maze], self._headings[maze]
+    xy = start + jax.random.uniform(
         k_xy, (2,), minval=-o.start_noise_xy, maxval=o.start_noise_xy)
-    heading = self.layout.start_heading + jax.random.uniform(
+    heading = start_heading + jax.random.uniform(
         k_h, (), minval=-o.start_noise_heading, maxval=o.start_noise_heading)
     return jnp.stack([xy[0], xy[1], heading]).astype(jnp.float32)
 
   # ----------------------------------------------------------------- API
 
-  def reset(self, key) -> State:
+  def reset(self, key, maze=0) -> State:
+    """A robot at a random start of maze index `maze` (an int, traced or not; 0 in a one-maze
+    env)."""
     k_start, k_obs, k_next = jax.random.split(key, 3)
-    data = mjx.make_data(self.mjx_model)
-    data = mjx.forward(self.mjx_model, data.replace(qpos=self._start_qpos(k_start)))
-    obs = self.observe(data, k_obs)
+    model = self.maze_model(maze)
+    data = mjx.make_data(model)
+    data = mjx.forward(model, data.replace(qpos=self._start_qpos(k_start, maze)))
+    obs = self.observe(data, k_obs, maze)
     false = jnp.asarray(False)
-    info = {"collision": false, "key": k_next, "episode_metrics": _zero_metrics()}
+    info = {"collision": false, "key": k_next, "episode_metrics": _zero_metrics(),
+            "maze": jnp.asarray(maze, jnp.int32)}
     if self.options.final_obs:
       info["final_obs"] = obs
     return State(data=data, obs=obs, reward=jnp.asarray(0.0, jnp.float32), done=false,
@@ -235,8 +304,9 @@ class MazeEnv:
     `info['final_obs']` the one the action reached."""
     o = self.options
     key, k_obs, k_reset = jax.random.split(state.info["key"], 3)
-    reached_data, touched = self.physics(state.data, action)
-    reached = self.goal_distance(reached_data.qpos) < o.goal_reach
+    maze = state.info["maze"]
+    reached_data, touched = self.physics(state.data, action, maze)
+    reached = self.goal_distance(reached_data.qpos, maze) < o.goal_reach
     reward = jnp.where(reached, o.goal_reward, jnp.where(touched, o.collision_reward, 0.0))
     steps = state.metrics["episode_length"] + 1
     truncated = (steps >= o.max_episode_steps) & ~reached
@@ -249,14 +319,14 @@ class MazeEnv:
     # mjx.step, which recomputes them from qpos before integrating; a fresh make_data + forward
     # per step cost more than the physics itself.
     data = reached_data.replace(
-        qpos=jnp.where(ended, self._start_qpos(k_reset), reached_data.qpos),
+        qpos=jnp.where(ended, self._start_qpos(k_reset, maze), reached_data.qpos),
         qvel=jnp.where(ended, 0.0, reached_data.qvel),
         qacc_warmstart=jnp.where(ended, 0.0, reached_data.qacc_warmstart),
         time=jnp.where(ended, 0.0, reached_data.time))
-    obs = self.observe(data, k_obs)
-    info = {"collision": touched, "key": key}
+    obs = self.observe(data, k_obs, maze)
+    info = {"collision": touched, "key": key, "maze": maze}
     if o.final_obs:
-      info["final_obs"] = self.observe(reached_data, k_obs)
+      info["final_obs"] = self.observe(reached_data, k_obs, maze)
     new_metrics = jax.tree.map(lambda m, z: jnp.where(ended, z, m), metrics,
                                _zero_metrics())
     info["episode_metrics"] = metrics  # this episode up to and including this step
@@ -264,11 +334,12 @@ class MazeEnv:
                  truncated=truncated, metrics=new_metrics, info=info)
 
 
-def make_env(maze: str = "umaze", **options) -> MazeEnv:
+def make_env(maze="umaze", **options) -> MazeEnv:
   """A Turtlebot3 maze environment.
 
   Args:
-    maze: a name in mazes/ ("umaze", "tmaze", "three_room") or a path to a layout file.
+    maze: a name in mazes/ ("umaze", "tmaze", "three_room") or a path to a layout file; or a
+      list of them, for one env whose robots each live in one maze (`reset(key, maze_index)`).
     **options: any field of MazeOptions (an unknown name is an error).
 
   Returns:
@@ -282,4 +353,5 @@ def make_env(maze: str = "umaze", **options) -> MazeEnv:
   for k in ("angular_velocities", "image_size", "obs_keys"):
     if isinstance(options.get(k), list):
       options[k] = tuple(options[k])
-  return MazeEnv(load_layout(maze), MazeOptions(**options))
+  names = [maze] if isinstance(maze, (str, os.PathLike)) else list(maze)
+  return MazeEnv([load_layout(m) for m in names], MazeOptions(**options))

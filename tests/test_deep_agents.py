@@ -403,15 +403,28 @@ def test_hinted_replay_write_equals_replay_add():
   assert int(theirs.added.sum()) == 28
 
 
-def test_joint_sweep_of_two_mazes_equals_each_alone(tmp_path, smoke):
-  """Two maze sweeps run as one batch of agents (`softdmp sweep A B`) write each its own
-  folder, and the U-maze agents end with the episodes they have when the U-maze runs alone
-  (the `smoke` fixture)."""
+def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke):
+  """Two maze sweeps run as one batch of agents (`softdmp sweep A B`), interrupted after
+  their first checkpoint and resumed, write each its own folder, and the U-maze agents end
+  with the episodes they have when the U-maze runs alone (the `smoke` fixture)."""
+  from softdmp_jax.sweeps import run_joint_sweeps
+
   tmaze = tmp_path / "smoke_tmaze.toml"
   tmaze.write_text((SWEEP_DIR / "smoke_maze.toml").read_text().replace(
       'maze = "umaze"', 'maze = "tmaze"'))
+
+  def log(msg):
+    if msg.strip().startswith("chunk 2/"):
+      raise KeyboardInterrupt
+
+  with pytest.raises(KeyboardInterrupt):
+    run_joint_sweeps([load_config("smoke_maze"), load_config(str(tmaze))], tmp_path,
+                     progress=False, log=log)
+  for name in ("smoke_maze", "smoke_tmaze"):
+    assert (np.load(tmp_path / name / "agents.partial.npz")["steps"] == 400).all()
+  assert (tmp_path / "smoke_maze+smoke_tmaze" / "checkpoint").is_dir()
   assert cli.main(["sweep", "smoke_maze", str(tmaze), "--out", str(tmp_path),
-                   "--no-progress"]) == 0
+                   "--no-progress", "--resume"]) == 0
   joint, alone = np.load(tmp_path / "smoke_maze" / "agents.npz"), np.load(smoke / "agents.npz")
   for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
     np.testing.assert_array_equal(joint[k], alone[k], err_msg=k)
@@ -422,9 +435,11 @@ def test_joint_sweep_of_two_mazes_equals_each_alone(tmp_path, smoke):
   np.testing.assert_allclose(joint["loss"], alone["loss"], rtol=1e-2, atol=1e-6)
   other = np.load(tmp_path / "smoke_tmaze" / "agents.npz")
   assert len(other["count"]) == len(alone["count"]) and (other["steps"] == 600).all()
-  assert not np.array_equal(other["length"], alone["length"])  # a different maze
+  assert not np.array_equal(other["collisions"], alone["collisions"])  # another maze
   for name in ("smoke_maze", "smoke_tmaze"):
     manifest = json.loads((tmp_path / name / "manifest.json").read_text())
     assert manifest["timing"]["joint"] == ["smoke_maze", "smoke_tmaze"]
+    assert manifest["timing"]["resumed_from_chunk"] == 1
     assert (tmp_path / name / "scatter.png").is_file()
+    assert not (tmp_path / name / "agents.partial.npz").exists()
   assert not (tmp_path / "smoke_maze+smoke_tmaze").exists()  # the shared checkpoints are gone

@@ -5,8 +5,9 @@ The whole grid (all methods, etas and seeds) is one batch of agents in one compi
 maze and per-agent hyperparameters (the three Fig 7 mazes) can run as one batch too, each
 robot in its own maze (`run_maze_learning` with several configs, `softdmp sweep umaze tmaze
 three_room`): a GPU stepping a few hundred robots is bound by kernel launches, so the joint
-batch costs little more than one maze's, and each sweep still gets its own results folder. When it finishes, or is interrupted
-(Ctrl-C, or SIGTERM from a batch scheduler or `timeout`), every agent's episodes so far go to
+batch costs little more than one maze's, and each sweep still gets its own results folder.
+When it finishes, or is interrupted (Ctrl-C, or SIGTERM from a batch scheduler or `timeout`;
+the running chunk finishes first), every agent's episodes so far go to
 agents.npz (agents.partial.npz if interrupted) and the summary and figures are drawn from
 them, so an interrupted run still shows what it learned.
 """
@@ -51,11 +52,15 @@ def build_env(env_cfg: dict, mazes=None):
                   ls_iterations=env_cfg["ls_iterations"], final_obs=True)
 
 
+# The [learning] keys that shape the compiled program (DeepConfig), as opposed to the
+# per-agent hyperparameters (alpha, gamma, epsilon), which are traced leaves.
+PROGRAM_KEYS = ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
+                "train_every", "target_every", "explore_steps", "optimizer", "max_grad_norm",
+                "huber_delta", "max_episodes", "hidden")
+
+
 def deep_config(learning: dict) -> DeepConfig:
-  keys = ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay", "train_every",
-          "target_every", "explore_steps", "optimizer", "max_grad_norm", "huber_delta",
-          "max_episodes", "hidden")
-  return DeepConfig(**{k: learning[k] for k in keys})
+  return DeepConfig(**{k: learning[k] for k in PROGRAM_KEYS})
 
 
 def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) -> DeepHParams:
@@ -155,15 +160,16 @@ def _train(cfg, learning, env, hp, keys, labels, work_dir, progress, log, resume
   finally:
     ckpt.close()
   steps_done = int(np.asarray(jax.device_get(state.t))[0])
+  steps_run = len(chunk_s) * dcfg.chunk_steps  # by this process, after any resume
   run_s = sum(chunk_s)
   timing = {"agents": n, "compile_s": round(compile_s, 2), "init_s": round(init_s, 2),
-            "run_s": round(run_s, 2), "steps_done": steps_done,
-            "agent_steps_per_s": round(n * steps_done / run_s, 1) if run_s else None,
-            "batched_step_ms": round(1e3 * run_s / steps_done, 3) if steps_done else None,
+            "run_s": round(run_s, 2), "steps_done": steps_done, "steps_run": steps_run,
+            "agent_steps_per_s": round(n * steps_run / run_s, 1) if run_s else None,
+            "batched_step_ms": round(1e3 * run_s / steps_run, 3) if steps_run else None,
             "replay_bytes_per_agent": int(mem), "resumed_from_chunk": start,
             "checkpoint_s": round(save_s, 2), "newest_checkpoint": ckpt.latest() or 0}
-  if steps_done:
-    log(f"  {steps_done} steps x {n} agents in {run_s:.1f} s "
+  if steps_run:
+    log(f"  {steps_run} steps x {n} agents in {run_s:.1f} s "
         f"({timing['agent_steps_per_s']:.0f} agent-steps/s, {timing['batched_step_ms']:.2f} "
         f"ms per batched step)")
   return _agent_arrays(state, n, labels), timing, interrupted
@@ -212,20 +218,18 @@ def _load_shards(out_dir, count) -> tuple[dict, dict]:
   timing = {"processes": count, "agents": sum(t["agents"] for t in each),
             "compile_s": max(t["compile_s"] for t in each), "run_s": wall,
             "steps_done": min(t["steps_done"] for t in each),
-            "agent_steps_per_s": round(sum(t["agents"] * t["steps_done"] for t in each) / wall,
-                                       1) if wall else None,
+            "agent_steps_per_s": round(sum(t["agents"] * t.get("steps_run", t["steps_done"])
+                                           for t in each) / wall, 1) if wall else None,
             "batched_step_ms": max(t["batched_step_ms"] or 0 for t in each),
             "replay_bytes_per_agent": each[0]["replay_bytes_per_agent"],
             "checkpoint_s": max(t["checkpoint_s"] for t in each), "per_process": each}
   return agents, timing
 
 
-# Settings one compiled program shares: sweeps run jointly must agree on these.
+# Sweeps run jointly share one program and one checkpoint cadence: they must agree on every
+# [env] key but the maze, and on these [learning] keys.
 JOINT_ENV_EXEMPT = ("maze",)
-JOINT_LEARNING_KEYS = ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
-                       "train_every", "target_every", "explore_steps", "optimizer",
-                       "max_grad_norm", "huber_delta", "max_episodes", "hidden",
-                       "checkpoint_every")
+JOINT_LEARNING_KEYS = PROGRAM_KEYS + ("checkpoint_every",)
 
 
 def joint_problem(cfgs: list[dict]) -> str | None:
@@ -262,7 +266,8 @@ def run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume: 
   hps, keys, labels, parts = [], [], [], []
   for i, c in enumerate(cfgs):
     seeds, runs = c["learning"]["seeds"], c["run"]
-    seed_keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.key(c["learning"]["seed"]), j))(
+    root = jax.random.key(c["learning"]["seed"])
+    seed_keys = jax.vmap(lambda j: jax.random.fold_in(root, j))(
         jnp.arange(seeds))  # seed j: the same key in every configuration
     hps.append(grid_hparams(runs, seeds, c["learning"], maze=i))
     keys.append(jnp.tile(seed_keys, len(runs)))

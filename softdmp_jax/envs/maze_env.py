@@ -5,8 +5,9 @@ action)`, jit-able and vmappable across thousands of robots. Physics: a planar b
 slide y, hinge yaw) with velocity actuators, steered every substep to the differential-drive
 velocities of the chosen action (v along the heading, omega about z); `substeps` MJX steps in
 a `lax.scan` make one control period. One env may hold several mazes, each robot in one of
-them (so one program trains on all three at once). Rewards (NOTES.md): +5 on reaching the goal (absorbing),
--0.5 for every control step in which the chassis touched a wall (the episode goes on).
+them (so one program trains on all three at once). Rewards (NOTES.md): +5 on reaching the
+goal (absorbing), -0.5 for every control step in which the chassis touched a wall (the
+episode goes on).
 """
 from __future__ import annotations
 
@@ -101,8 +102,9 @@ class State:
   """data: the mjx.Data; obs: dict of observations; reward, done (reached the goal: absorbing),
   truncated (hit max_episode_steps) of the last step; metrics: the current episode so far
   (episode_length, collisions, success; zeros after an auto-reset); info: collision (this
-  step touched a wall), key, maze (the layout's index), episode_metrics (the episode the last step belonged to,
-  so its final values on the step that ends it), final_obs (if enabled)."""
+  step touched a wall), key, maze (the layout's index), episode_metrics (the episode the
+  last step belonged to, so its final values on the step that ends it), final_obs (if
+  enabled)."""
 
   data: mjx.Data
   obs: dict
@@ -157,7 +159,8 @@ class MazeEnv:
     # this process's device: in a multi-process run jax.devices()[0] may be another's
     put = lambda m: mjx.put_model(m, device=jax.local_devices()[0])
     self.mjx_model = put(self.mj_model)
-    self._geometry = _stacked_differences([put(m) for m in self.mj_models])
+    self._geometry = (_stacked_differences([put(m) for m in self.mj_models])
+                      if len(layouts) > 1 else {})
     self.num_actions = len(options.angular_velocities)
     self.lidar_angles = np.linspace(0.0, 2 * np.pi, options.n_beams, endpoint=False,
                                     dtype=np.float32)
@@ -211,8 +214,8 @@ class MazeEnv:
   def lidar(self, qpos, key=None, maze=0):
     """Ranges [n_beams] in [lidar_min, lidar_max]; Gaussian noise if configured."""
     o = self.options
-    raw = sensors.lidar_scan(self.maze_scene(maze), self._sensor_origin(qpos, self._lidar_offset), qpos[2],
-                             jnp.asarray(self.lidar_angles))
+    raw = sensors.lidar_scan(self.maze_scene(maze), self._sensor_origin(qpos, self._lidar_offset),
+                             qpos[2], jnp.asarray(self.lidar_angles))
     if o.lidar_noise > 0 and key is not None:
       raw = raw + o.lidar_noise * jax.random.normal(key, raw.shape)
     return jnp.clip(raw, o.lidar_min, o.lidar_max)
@@ -220,8 +223,9 @@ class MazeEnv:
   def camera(self, qpos, maze=0):
     """First-person RGB uint8 [H, W, 3] and depth [H, W]."""
     h, w = self.options.image_size
-    return sensors.camera_image(self.maze_scene(maze), self._sensor_origin(qpos, self._camera_offset),
-                                qpos[2], self._camera_rays, h, w, COLORS)
+    return sensors.camera_image(self.maze_scene(maze),
+                                self._sensor_origin(qpos, self._camera_offset), qpos[2],
+                                self._camera_rays, h, w, COLORS)
 
   def wall_distance(self, qpos, maze=0) -> jax.Array:
     """Signed distance from the chassis sphere to the nearest wall (< 0: touching)."""

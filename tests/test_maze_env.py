@@ -274,7 +274,8 @@ def test_several_mazes_in_one_env_equal_each_alone():
   joint = roll(both, jnp.arange(2), keys, actions)
   assert (np.asarray(joint.info["maze"]) == [0, 1]).all()
   for i, name in enumerate(names):
-    alone = roll(make_env(name, **kw), jnp.zeros(1, jnp.int32), keys[i:i + 1], actions[:, i:i + 1])
+    alone = roll(make_env(name, **kw), jnp.zeros(1, jnp.int32), keys[i:i + 1],
+                 actions[:, i:i + 1])
     pick = lambda x: np.asarray(x)[:, i]
     # The padded model's extra (inactive) contact rows change float32 rounding, and sliding
     # along a wall amplifies it, as between MJX and the C engine (seen: 1.2e-3 m at most)
@@ -288,7 +289,7 @@ def test_several_mazes_in_one_env_equal_each_alone():
     assert np.mean(pick(joint.obs["image"]) != np.asarray(alone.obs["image"])[:, 0]) < 0.05
     touched = pick(joint.info["collision"])
     assert np.mean(touched == np.asarray(alone.info["collision"])[:, 0]) > 0.97
-    assert touched.sum() > 5, "the path must press against walls"
+    assert touched.sum() > 5 and not touched[free].any(), "contacts only after the free part"
 
 
 def test_mazes_stepped_together_need_one_wall_height(tmp_path):

@@ -57,7 +57,7 @@ def _cmd_sweep(args) -> int:
   import signal
 
   from softdmp_jax.checkpoint import CheckpointError
-  from softdmp_jax.sweeps import run_joint_sweeps, run_sweep
+  from softdmp_jax.sweeps import run_maze_sweeps, run_sweep
 
   def stop(signum, frame):  # SIGTERM (a scheduler, `timeout`): stop like Ctrl-C, keep results
     raise KeyboardInterrupt
@@ -66,7 +66,7 @@ def _cmd_sweep(args) -> int:
   try:
     kw = dict(progress=not args.no_progress, resume=args.resume)
     outs = ([run_sweep(cfgs[0], args.out, **kw)] if len(cfgs) == 1 else
-            run_joint_sweeps(cfgs, args.out, **kw))
+            run_maze_sweeps(cfgs, args.out, **kw))
   except KeyboardInterrupt:
     print("softdmp: interrupted", file=sys.stderr)
     return 130

@@ -43,6 +43,8 @@ def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: boo
 
   resume: a sweep that already finished with this config is not run again; a maze-learning
   sweep continues from its newest checkpoint (tabular sweeps take seconds and rerun)."""
+  if cfg["experiment"]["kind"] == "maze_learning":
+    return run_maze_sweeps([cfg], out_root, progress, log, resume)[0]
   out_dir = pathlib.Path(out_root) / cfg["experiment"]["name"]
   task = check_inputs(cfg)
   if resume and (out_dir / "manifest.json").is_file() and results.same_config(
@@ -50,38 +52,29 @@ def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: boo
     log(f"{out_dir}: already finished with this config; nothing to resume")
     return out_dir
   kind = cfg["experiment"]["kind"]
-  lead = jax.process_index() == 0
-  if kind != "maze_learning" and not lead:
+  if jax.process_index() != 0:
     log(f"process {jax.process_index()}: {kind} sweeps run whole on process 0")
     return out_dir
   started = dt.datetime.now(dt.timezone.utc)
   t0 = time.perf_counter()
   results.save_json(out_dir / "config.json", cfg)
   (out_dir / "manifest.json").unlink(missing_ok=True)  # present only once this run finishes
-  if kind == "maze_learning":
-    from softdmp_jax.deep.sweep import run_maze_learning
-
-    extras = run_maze_learning([cfg], [task], [out_dir], out_dir, progress, log, resume=resume)
-    if not lead:  # process 0 merges the shards and writes the manifest
-      return out_dir
-    extra = extras[0]
-  else:
-    runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[kind]
-    extra = runner(cfg, task, out_dir, progress, log)
+  runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[kind]
+  extra = runner(cfg, task, out_dir, progress, log)
   results.save_json(out_dir / "manifest.json",
                     results.manifest(started, time.perf_counter() - t0, extra))
   return out_dir
 
 
-def run_joint_sweeps(cfgs: list[dict], out_root: str | pathlib.Path = "results",
-                     progress: bool = True, log=print, resume: bool = False) -> list[pathlib.Path]:
-  """Run several maze-learning configs as one batch of agents (`deep.sweep.joint_problem`
-  says which may), each robot in its own config's maze; every config gets the results
-  folder, summary, figures and manifest it would get alone. The shared checkpoints live in
-  results/NAME1+NAME2+.../ until the run completes. Returns the results folders."""
+def run_maze_sweeps(cfgs: list[dict], out_root: str | pathlib.Path = "results",
+                    progress: bool = True, log=print, resume: bool = False) -> list[pathlib.Path]:
+  """Run one maze-learning config, or several as one batch of agents (`deep.sweep.
+  joint_problem` says which may), each robot in its own config's maze; every config gets the
+  results folder, summary, figures and manifest it would get alone. A joint run's shared
+  checkpoints live in results/NAME1+NAME2+.../ until it completes. Returns the folders."""
   from softdmp_jax.deep.sweep import joint_problem, run_maze_learning
 
-  problem = joint_problem(cfgs)
+  problem = joint_problem(cfgs) if len(cfgs) > 1 else None
   if problem:
     raise ValueError(f"these sweeps cannot run as one program: {problem}")
   root = pathlib.Path(out_root)
@@ -89,14 +82,16 @@ def run_joint_sweeps(cfgs: list[dict], out_root: str | pathlib.Path = "results",
   layouts = [check_inputs(c) for c in cfgs]
   if resume and all((d / "manifest.json").is_file() and results.same_config(d / "config.json", c)
                     for d, c in zip(out_dirs, cfgs)):
-    log(f"{', '.join(map(str, out_dirs))}: already finished with these configs; nothing to resume")
+    log(f"{', '.join(map(str, out_dirs))}: already finished with the same config; nothing to "
+        f"resume")
     return out_dirs
-  work_dir = root / "+".join(c["experiment"]["name"] for c in cfgs)
+  work_dir = (out_dirs[0] if len(cfgs) == 1 else
+              root / "+".join(c["experiment"]["name"] for c in cfgs))
   started = dt.datetime.now(dt.timezone.utc)
   t0 = time.perf_counter()
   for d, c in zip(out_dirs, cfgs):
     results.save_json(d / "config.json", c)
-    (d / "manifest.json").unlink(missing_ok=True)
+    (d / "manifest.json").unlink(missing_ok=True)  # present only once this run finishes
   extras = run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume=resume)
   if extras is not None:  # process 0 writes the manifests
     wall = time.perf_counter() - t0

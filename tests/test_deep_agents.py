@@ -407,7 +407,7 @@ def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke)
   """Two maze sweeps run as one batch of agents (`softdmp sweep A B`), interrupted after
   their first checkpoint and resumed, write each its own folder, and the U-maze agents end
   with the episodes they have when the U-maze runs alone (the `smoke` fixture)."""
-  from softdmp_jax.sweeps import run_joint_sweeps
+  from softdmp_jax.sweeps import run_maze_sweeps
 
   tmaze = tmp_path / "smoke_tmaze.toml"
   tmaze.write_text((SWEEP_DIR / "smoke_maze.toml").read_text().replace(
@@ -418,7 +418,7 @@ def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke)
       raise KeyboardInterrupt
 
   with pytest.raises(KeyboardInterrupt):
-    run_joint_sweeps([load_config("smoke_maze"), load_config(str(tmaze))], tmp_path,
+    run_maze_sweeps([load_config("smoke_maze"), load_config(str(tmaze))], tmp_path,
                      progress=False, log=log)
   for name in ("smoke_maze", "smoke_tmaze"):
     assert (np.load(tmp_path / name / "agents.partial.npz")["steps"] == 400).all()

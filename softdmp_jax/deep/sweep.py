@@ -263,7 +263,7 @@ def run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume: 
   manifest extra per config (None on processes other than 0)."""
   learning = cfgs[0]["learning"]
   env = build_env(cfgs[0]["env"], [c["env"]["maze"] for c in cfgs] if len(cfgs) > 1 else None)
-  hps, keys, labels, parts = [], [], [], []
+  hps, keys, labels, parts, offset = [], [], [], [], 0
   for i, c in enumerate(cfgs):
     seeds, runs = c["learning"]["seeds"], c["run"]
     root = jax.random.key(c["learning"]["seed"])
@@ -272,7 +272,8 @@ def run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume: 
     hps.append(grid_hparams(runs, seeds, c["learning"], maze=i))
     keys.append(jnp.tile(seed_keys, len(runs)))
     labels.append(np.repeat([r["label"] for r in runs], seeds))
-    parts.append(slice(sum(len(x) for x in labels[:-1]), sum(len(x) for x in labels)))
+    parts.append(slice(offset, offset + len(labels[-1])))
+    offset += len(labels[-1])
     log(f"maze learning on {layouts[i].name}: {len(runs)} configurations x {seeds} seeds = "
         f"{len(labels[-1])} agents")
   hp, keys, labels = stack_hparams(hps), jnp.concatenate(keys), np.concatenate(labels)

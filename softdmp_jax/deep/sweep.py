@@ -344,15 +344,17 @@ def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
   name = cfg["experiment"]["name"]
   status = (f"INTERRUPTED at step {steps_done} of {learning['n_steps']}; " if interrupted
             else "")
-  title = (f"{status}{layout.name}: {seeds} seeds (mean, band ±1 std; moving average "
+  # a shipped sweep is named after its maze; a user's may train another name on it
+  where = name if name == layout.name else f"{name} ({layout.name})"
+  title = (f"{status}{seeds} seeds (mean, band ±1 std; moving average "
            f"{learning['smooth']})")
   figures = []
   if best:
     fig = plots.learning_curves({plots.method_label(r): curves[r["label"]] for r in best},
-                                learning["smooth"], f"{name}: best eta per method, {title}")
+                                learning["smooth"], f"{where}: best eta per method, {title}")
     results.save_figure(out_dir / "learning_curves.png", fig)
     plots.plt.close(fig)
-    fig = plots.method_scatter(rows, best, f"{name} ({layout.name}): {status}average over "
+    fig = plots.method_scatter(rows, best, f"{where}: {status}average over "
                                f"learning, {seeds} seeds; lower left is better")
     results.save_figure(out_dir / "scatter.png", fig)
     plots.plt.close(fig)

@@ -3,6 +3,7 @@
   softdmp list
   softdmp sweep sweeps/chain_eta.toml [--set qvi.gamma=0.95] [--out results]
   softdmp sweep umaze tmaze three_room   (the three maze grids as one batch of agents)
+  softdmp redraw results/umaze [--smooth 20]   (a maze sweep's summary and figures, again)
   softdmp bench tabular [--quick]
   softdmp render umaze [--rollout 500]
   softdmp bench env [--quick]
@@ -74,6 +75,23 @@ def _cmd_sweep(args) -> int:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   print(f"results: {', '.join(map(str, outs))}")
+  return 0
+
+
+def _cmd_redraw(args) -> int:
+  if args.smooth is not None and args.smooth < 1:
+    print(f"softdmp: --smooth must be a positive integer, got {args.smooth}", file=sys.stderr)
+    return 2
+  from softdmp_jax.envs.layout import LayoutError
+
+  try:
+    from softdmp_jax.deep.sweep import redraw
+
+    for folder in args.folder:
+      redraw(folder, smooth=args.smooth)
+  except (FileNotFoundError, ValueError, KeyError, LayoutError) as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
   return 0
 
 
@@ -150,6 +168,12 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--resume", action="store_true",
                   help="continue from the newest checkpoint (a finished sweep is not rerun)")
   sp.set_defaults(fn=_cmd_sweep)
+
+  sp = sub.add_parser("redraw", help="a maze sweep's summary.csv and figures, from its files")
+  sp.add_argument("folder", nargs="+", help="results folder(s) of maze sweeps (results/umaze)")
+  sp.add_argument("--smooth", type=int, default=None,
+                  help="moving-average window of the learning curves (default: the sweep's)")
+  sp.set_defaults(fn=_cmd_redraw)
 
   sp = sub.add_parser("render", help="draw a robot maze: map, camera frame, lidar scan")
   sp.add_argument("maze", help="umaze, tmaze, three_room, or a layout file")

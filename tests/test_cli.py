@@ -1,6 +1,8 @@
 """The command line: configs validated before anything runs, sweeps write complete results."""
 import csv
 import json
+import pathlib
+import shutil
 
 import numpy as np
 import pytest
@@ -158,3 +160,27 @@ def test_process_shares_cover_the_grid_once():
 def test_bench_sizes_are_checked_before_anything_compiles(flags, message, capsys):
   assert cli.main(["bench", *flags]) == 2
   assert message in capsys.readouterr().err
+
+
+def test_redraw_rebuilds_a_committed_sweep_from_its_files(tmp_path, capsys):
+  """`softdmp redraw` draws a maze sweep's summary and figures again from agents.npz: the
+  committed T-maze run's summary.csv comes back byte for byte, from the finished files and
+  from an interrupted run's .partial ones alike."""
+  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  done, partial = tmp_path / "done", tmp_path / "partial"
+  for d in (done, partial):
+    shutil.copytree(committed, d)
+    for name in ("summary.csv", "learning_curves.png", "scatter.png"):
+      (d / name).unlink()
+  (partial / "agents.npz").rename(partial / "agents.partial.npz")
+  (partial / "manifest.json").rename(partial / "manifest.partial.json")
+  assert cli.main(["redraw", str(done), str(partial), "--smooth", "3"]) == 0
+  for d in (done, partial):
+    assert (d / "summary.csv").read_bytes() == (committed / "summary.csv").read_bytes()
+    assert (d / "learning_curves.png").stat().st_size > 10_000
+    assert (d / "scatter.png").stat().st_size > 10_000
+  assert "from agents.partial.npz" in capsys.readouterr().out
+  assert cli.main(["redraw", str(tmp_path)]) == 2
+  assert "not the results folder of a maze sweep" in capsys.readouterr().err
+  assert cli.main(["redraw", str(done), "--smooth", "0"]) == 2
+  assert "--smooth must be a positive integer" in capsys.readouterr().err

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import pathlib
 import shutil
 import signal
 import threading
@@ -30,6 +31,7 @@ from softdmp_jax import distributed, plots, results
 from softdmp_jax.checkpoint import SweepCheckpoints
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
+from softdmp_jax.envs.layout import load_layout
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
 
@@ -333,9 +335,23 @@ def run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume: 
 
 def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
   """agents.npz, summary.csv and the figures from every agent's episodes."""
-  learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   results.save_npz(out_dir / ("agents.partial.npz" if interrupted else "agents.npz"), **agents)
-  steps_done = timing["steps_done"]
+  best, figures = draw_report(cfg, layout, out_dir, agents, timing["steps_done"], interrupted)
+  log(f"  wrote {out_dir}/ (summary.csv, {'agents.partial.npz' if interrupted else 'agents.npz'}"
+      f"{', ' + ', '.join(figures) if figures else ''})")
+  extra = {"agent_steps": timing["agents"] * timing["steps_done"], "timing": timing,
+           "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
+           "figures": figures}
+  if interrupted:
+    results.save_json(out_dir / "manifest.partial.json", extra)
+    log(f"  resume with: softdmp sweep ... --resume (newest checkpoint: chunk "
+        f"{timing['newest_checkpoint']})")
+  return extra
+
+
+def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[list, list]:
+  """summary.csv and the figures of one maze sweep; returns (best rows, figure names)."""
+  learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds] for k in EPISODE_FIELDS}
              for i in range(len(cfg["run"]))}
   rows, curves = summarize(cfg, per_run)
@@ -359,16 +375,38 @@ def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
     results.save_figure(out_dir / "scatter.png", fig)
     plots.plt.close(fig)
     figures = ["learning_curves.png", "scatter.png"]
-  log(f"  wrote {out_dir}/ (summary.csv, {'agents.partial.npz' if interrupted else 'agents.npz'}"
-      f"{', ' + ', '.join(figures) if figures else ''})")
-  extra = {"agent_steps": timing["agents"] * steps_done, "timing": timing,
-           "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
-           "figures": figures}
-  if interrupted:
-    results.save_json(out_dir / "manifest.partial.json", extra)
-    log(f"  resume with: softdmp sweep ... --resume (newest checkpoint: chunk "
-        f"{timing['newest_checkpoint']})")
-  return extra
+  return best, figures
+
+
+def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
+  """Redraw a maze sweep's summary.csv and figures from the files it wrote (config.json,
+  agents[.partial].npz, manifest[.partial].json), without training: to look again at a
+  finished or interrupted run, or with another moving-average window (`smooth`). The agents
+  and the manifest are left as they are. Returns the names of the files written."""
+  out_dir = pathlib.Path(out_dir)
+  for interrupted, stem in ((False, ""), (True, ".partial")):
+    agents_path, manifest_path = out_dir / f"agents{stem}.npz", out_dir / f"manifest{stem}.json"
+    if agents_path.is_file() and manifest_path.is_file():
+      break
+  else:
+    raise FileNotFoundError(f"{out_dir}: no agents.npz and manifest.json (nor their .partial "
+                            "versions): not the results folder of a maze sweep")
+  cfg_path = out_dir / "config.json"
+  if not cfg_path.is_file():
+    raise FileNotFoundError(f"{out_dir}: no config.json beside {agents_path.name}")
+  cfg = json.loads(cfg_path.read_text())
+  if cfg.get("experiment", {}).get("kind") != "maze_learning":
+    raise ValueError(f"{cfg_path}: not a maze_learning sweep")
+  if smooth is not None:
+    cfg = {**cfg, "learning": {**cfg["learning"], "smooth": smooth}}
+  steps_done = json.loads(manifest_path.read_text())["timing"]["steps_done"]
+  with np.load(agents_path) as f:
+    agents = {k: f[k] for k in f.files}
+  _, figures = draw_report(cfg, load_layout(cfg["env"]["maze"]), out_dir, agents, steps_done,
+                           interrupted)
+  log(f"  redrew {out_dir}/ (summary.csv{', ' + ', '.join(figures) if figures else ''}) "
+      f"from {agents_path.name}")
+  return ["summary.csv", *figures]
 
 
 def summarize(cfg, per_run) -> tuple[list[dict], dict]:

@@ -89,7 +89,7 @@ def _cmd_redraw(args) -> int:
 
     for folder in args.folder:
       redraw(folder, smooth=args.smooth)
-  except (FileNotFoundError, ValueError, KeyError, LayoutError) as err:
+  except (FileNotFoundError, ValueError, LayoutError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   return 0

@@ -184,3 +184,8 @@ def test_redraw_rebuilds_a_committed_sweep_from_its_files(tmp_path, capsys):
   assert "not the results folder of a maze sweep" in capsys.readouterr().err
   assert cli.main(["redraw", str(done), "--smooth", "0"]) == 2
   assert "--smooth must be a positive integer" in capsys.readouterr().err
+  cfg = json.loads((done / "config.json").read_text())
+  del cfg["learning"]["max_episodes"]
+  (done / "config.json").write_text(json.dumps(cfg))
+  assert cli.main(["redraw", str(done)]) == 2
+  assert "config.json or agents.npz lacks 'max_episodes'" in capsys.readouterr().err

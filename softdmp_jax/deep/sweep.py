@@ -394,16 +394,23 @@ def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
   cfg_path = out_dir / "config.json"
   if not cfg_path.is_file():
     raise FileNotFoundError(f"{out_dir}: no config.json beside {agents_path.name}")
-  cfg = json.loads(cfg_path.read_text())
-  if cfg.get("experiment", {}).get("kind") != "maze_learning":
-    raise ValueError(f"{cfg_path}: not a maze_learning sweep")
+  try:
+    cfg = json.loads(cfg_path.read_text())
+    steps_done = json.loads(manifest_path.read_text())["timing"]["steps_done"]
+  except (KeyError, TypeError, json.JSONDecodeError) as err:
+    raise ValueError(f"{out_dir}: {manifest_path.name} or config.json unreadable "
+                     f"({type(err).__name__}: {err})") from None
+  if not isinstance(cfg, dict) or cfg.get("experiment", {}).get("kind") != "maze_learning":
+    raise ValueError(f"{cfg_path}: not a maze_learning sweep's config")
   if smooth is not None:
-    cfg = {**cfg, "learning": {**cfg["learning"], "smooth": smooth}}
-  steps_done = json.loads(manifest_path.read_text())["timing"]["steps_done"]
+    cfg = {**cfg, "learning": {**cfg.get("learning", {}), "smooth": smooth}}
   with np.load(agents_path) as f:
     agents = {k: f[k] for k in f.files}
-  _, figures = draw_report(cfg, load_layout(cfg["env"]["maze"]), out_dir, agents, steps_done,
-                           interrupted)
+  try:
+    layout = load_layout(cfg["env"]["maze"])
+    _, figures = draw_report(cfg, layout, out_dir, agents, steps_done, interrupted)
+  except KeyError as err:  # files of another version, or edited by hand
+    raise ValueError(f"{out_dir}: config.json or {agents_path.name} lacks {err}") from None
   log(f"  redrew {out_dir}/ (summary.csv{', ' + ', '.join(figures) if figures else ''}) "
       f"from {agents_path.name}")
   return ["summary.csv", *figures]

@@ -335,10 +335,10 @@ def run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume: 
 
 def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
   """agents.npz, summary.csv and the figures from every agent's episodes."""
-  results.save_npz(out_dir / ("agents.partial.npz" if interrupted else "agents.npz"), **agents)
+  agents_name = "agents.partial.npz" if interrupted else "agents.npz"
+  results.save_npz(out_dir / agents_name, **agents)
   best, figures = draw_report(cfg, layout, out_dir, agents, timing["steps_done"], interrupted)
-  log(f"  wrote {out_dir}/ (summary.csv, {'agents.partial.npz' if interrupted else 'agents.npz'}"
-      f"{', ' + ', '.join(figures) if figures else ''})")
+  log(f"  wrote {out_dir}/ (summary.csv, {', '.join([agents_name, *figures])})")
   extra = {"agent_steps": timing["agents"] * timing["steps_done"], "timing": timing,
            "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
            "figures": figures}

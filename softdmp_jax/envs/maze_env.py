@@ -151,7 +151,8 @@ class MazeEnv:
       raise ValueError(f"mazes stepped together need one wall_height, got {sorted(heights)}")
     self.layouts, self.layout = layouts, layouts[0]
     self.options = options
-    n_walls = max(len(l.boxes) for l in layouts) if len(layouts) > 1 else None
+    n_box = max(len(l.boxes) for l in layouts)
+    n_walls = n_box if len(layouts) > 1 else None
     name = "turtlebot3_" + "+".join(l.name for l in layouts) if n_walls else None
     self.mj_models = tuple(mujoco.MjModel.from_xml_string(
         scene_mjcf(l, options.timestep, options.ls_iterations, n_walls, name)) for l in layouts)
@@ -165,7 +166,6 @@ class MazeEnv:
     self.lidar_angles = np.linspace(0.0, 2 * np.pi, options.n_beams, endpoint=False,
                                     dtype=np.float32)
     # the sensors' walls padded by repeating a maze's first wall, which changes no ray's hit
-    n_box = max(len(l.boxes) for l in layouts)
     walls = np.stack([np.concatenate([l.boxes, np.repeat(l.boxes[:1], n_box - len(l.boxes), 0)])
                       for l in layouts])
     self._scenes = sensors.Scene(walls=jnp.asarray(walls, jnp.float32),

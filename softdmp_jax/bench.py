@@ -56,6 +56,23 @@ def bench_qvi(n_etas: int, n_numpy: int, log=print) -> dict:
     out[name] = {"devices": len(devices), "compile_and_first_run_s": first, "run_s": best}
     log(f"  QVI {n_etas} etas on {len(devices)} device(s): {best * 1e3:.1f} ms "
         f"(first call {first:.2f} s)")
+  # the same etas through jax.vmap of a scalar-eta call, on one device: the custom batching
+  # rule (qvi._qvi_batched) against JAX's own batching of the while loops (the old path)
+  from softdmp_jax.tabular import qvi as qvi_mod
+  vmapped = jax.jit(jax.vmap(lambda e: q_value_iteration(mdp, e, 0.9).v))
+  plain = jax.jit(jax.vmap(lambda e: qvi_mod._qvi_impl(mdp, e, jnp.float32(0.9), 1e-6, 10_000,
+                                                       None, 8).v))
+  batched = jax.jit(lambda e: q_value_iteration(mdp, e, 0.9).v)
+  for name, fn in (("one_device_batched", batched), ("vmap", vmapped),
+                   ("vmap_default_batching", plain)):
+    first, best = _timed(fn, jnp.asarray(etas))
+    out[name] = {"compile_and_first_run_s": first, "run_s": best}
+  out["vmap"]["vs_batched"] = out["vmap"]["run_s"] / out["one_device_batched"]["run_s"]
+  out["vmap"]["speedup_vs_default_batching"] = (out["vmap_default_batching"]["run_s"] /
+                                                out["vmap"]["run_s"])
+  log(f"  QVI {n_etas} etas by jax.vmap: {out['vmap']['run_s'] * 1e3:.1f} ms "
+      f"({out['vmap']['vs_batched']:.2f}x the batched call; JAX's own batching of the loops: "
+      f"{out['vmap_default_batching']['run_s'] * 1e3:.1f} ms)")
   idx = np.linspace(0, n_etas - 1, n_numpy).astype(int)
   t = time.perf_counter()
   for e in etas[idx]:

@@ -105,7 +105,7 @@ def _cmd_bench(args) -> int:
       return 2
   for name in ("batches", "ls_iterations"):  # flags that take several values
     values = getattr(args, name)
-    if values is not None and min(values) < 1:
+    if values is not None and None not in values and min(values) < 1:
       print(f"softdmp: --{name.replace('_', '-')} must be positive integers, got {values}",
             file=sys.stderr)
       return 2
@@ -205,7 +205,11 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--conv", nargs="+", default=["auto"], choices=["auto", "patches", "lax"],
                   help="agents: convolution implementations to time (auto: patches on GPUs, "
                        "lax elsewhere); the first is reported, the others are baselines")
-  sp.add_argument("--ls-iterations", nargs="+", type=int, default=[20],
+  sp.add_argument("--solver", nargs="+", default=["default"],
+                  choices=["default", "previous", "mujoco"],
+                  help="env, agents: physics-solver presets to time, the first reported and "
+                       "the others its baselines (envs.maze_env.SOLVERS)")
+  sp.add_argument("--ls-iterations", nargs="+", type=int, default=[None],
                   help="agents: physics line-search caps to time (MuJoCo's default: 50)")
   sp.add_argument("--breakdown", action="store_true",
                   help="agents: also time the parts of a step (physics, act, learn) apart")

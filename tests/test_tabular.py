@@ -76,7 +76,14 @@ def test_batched_eta_gamma_vmap_and_mdp_batch(chain):
   one = q_value_iteration(chain, 10.0, 0.5)
   np.testing.assert_allclose(grid_res.q[2, 0], one.q, rtol=1e-6, atol=1e-8)
   by_vmap = jax.vmap(q_value_iteration, in_axes=(None, 0, None))(chain, etas, 0.9)
+  # the vmap is the batched call (its custom batching rule): the same lanes, bit for bit
+  batched = q_value_iteration(chain, etas, 0.9)
+  for field in ("q", "v", "iterations", "residual"):
+    np.testing.assert_array_equal(getattr(by_vmap, field), getattr(batched, field))
   np.testing.assert_allclose(by_vmap.q, grid_res.q[:, 1], atol=1e-6)  # op order differs
+  nested = jax.jit(jax.vmap(jax.vmap(lambda e, g: q_value_iteration(chain, e, g).v,
+                                     in_axes=(None, 0)), in_axes=(0, None)))(etas, gammas)
+  np.testing.assert_array_equal(nested, grid_res.v)
   # A batch of same-shape MDPs (different edge rewards) under vmap.
   batch = jax.tree.map(lambda *x: jnp.stack(x), mdps.chain(edge_reward=-0.1),
                        mdps.chain(edge_reward=-0.2))

@@ -22,7 +22,7 @@ from softdmp_jax import profiling, results
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
 from softdmp_jax.deep.networks import resolve_conv
-from softdmp_jax.envs.maze_env import make_env
+from softdmp_jax.envs.maze_env import SOLVERS, make_env
 
 GAZEBO_STEP_S = 0.2
 
@@ -50,11 +50,15 @@ class Prepared(NamedTuple):
 
 
 def measure(maze: str, agents: int, steps: int, image: int, beams: int,
-            buffer_size: int, conv: str = "auto", ls_iterations: int = 20
-            ) -> tuple[dict, Prepared]:
+            buffer_size: int, conv: str = "auto", ls_iterations: int | None = None,
+            solver: str = "default") -> tuple[dict, Prepared]:
+  physics = dict(SOLVERS[solver])
+  if ls_iterations is not None:
+    physics["ls_iterations"] = ls_iterations
   env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
                  obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True,
-                 ls_iterations=ls_iterations)
+                 **physics)
+  ls_iterations = env.options.ls_iterations
   cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
                    min_replay=min(64, buffer_size), conv=conv)
   trainer = make_train(env, cfg)
@@ -76,7 +80,9 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
   rate = agents * steps / run_s
   row = {"maze": maze, "agents": agents, "steps": steps, "image": image, "beams": beams,
          "buffer_size": buffer_size, "conv": resolve_conv(conv),
-         "ls_iterations": ls_iterations, "init_s": init_s,
+         "ls_iterations": ls_iterations, "solver": solver,
+         "iterations": env.options.iterations, "tolerance": env.options.tolerance,
+         "max_contacts": env.options.max_contacts, "init_s": init_s,
          "compile_s": compile_s,
          "run_s": run_s, "agent_steps_per_s": rate, "step_ms": 1e3 * run_s / steps,
          "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
@@ -128,7 +134,7 @@ def breakdown(row: dict, prepared: Prepared) -> dict:
            "act": jax.vmap(trainer.act),
            "learn": jax.vmap(trainer.learn), "learn_tf32": learn_tf32}
   out = {k: row[k] for k in ("maze", "agents", "image", "beams", "buffer_size", "conv",
-                              "ls_iterations", "steps")}
+                              "solver", "ls_iterations", "steps")}
   for name, body in parts.items():
     out[f"{name}_ms"] = 1e3 * _time_loop(body, state, hp, steps)
   out["whole_step_ms"] = row["step_ms"]
@@ -139,7 +145,9 @@ def breakdown(row: dict, prepared: Prepared) -> dict:
 
 def _variant(row: dict) -> str:
   """What a measured row varied, as its report names it."""
-  return f"conv={row['conv']}, ls_iterations={row['ls_iterations']}"
+  return (f"conv={row['conv']}, solver={row['solver']} (iterations {row['iterations']}, "
+          f"ls_iterations {row['ls_iterations']}, tolerance {row['tolerance']:g}, "
+          f"max_contacts {row['max_contacts']})")
 
 
 def main(args) -> int:
@@ -156,9 +164,10 @@ def main(args) -> int:
         f"buffers of {buffer_size}")
   rows, first = [], None
   # the first variant is the one reported; the others are baselines, each with its ratio
-  variants = [(c, ls) for c in args.conv for ls in args.ls_iterations]
-  for conv, ls in variants:
-    r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv, ls)
+  variants = [(c, sol, ls) for c in args.conv for sol in args.solver
+              for ls in args.ls_iterations]
+  for conv, sol, ls in variants:
+    r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv, ls, sol)
     if first is None and (args.breakdown or args.profile):  # kept; else freed at once
       first = prepared
     del prepared

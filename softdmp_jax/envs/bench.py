@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from softdmp_jax import results
-from softdmp_jax.envs.maze_env import make_env
+from softdmp_jax.envs.maze_env import SOLVERS, make_env
 
 GAZEBO_STEPS_PER_S = 5.0  # one robot, real time, 0.2 s per control step
 
@@ -95,13 +95,20 @@ def main(args) -> int:
   for sensors_name, opts in (("lidar", dict(image_size=None, obs_keys=("lidar",))),
                              ("lidar+camera32", dict(image_size=(32, 32),
                                                      obs_keys=("lidar", "image")))):
-    env = make_env(args.maze, **opts)
-    for b in batches:
-      r = measure(env, b, steps)
-      r["sensors"] = sensors_name
-      rows.append(r)
-      print(f"  {sensors_name:15s} batch {b:6d}: {r['env_steps_per_s']:12.0f} env-steps/s "
-            f"(compile {r['compile_s']:.1f} s, state {r['state_bytes_per_env'] / 1e3:.1f} kB/env)")
+    for solver in args.solver:  # the first is reported; the others are its baselines
+      env = make_env(args.maze, **opts, **SOLVERS[solver])
+      for b in batches:
+        r = measure(env, b, steps)
+        r["sensors"], r["solver"] = sensors_name, solver
+        base = next((x for x in rows if x["sensors"] == sensors_name and x["batch"] == b), None)
+        if base is not None:
+          r["vs_first_solver"] = r["env_steps_per_s"] / base["env_steps_per_s"]
+        rows.append(r)
+        ratio = (f"; {base['env_steps_per_s'] / r['env_steps_per_s']:.2f}x slower than "
+                 f"{base['solver']}") if base is not None else ""
+        print(f"  {sensors_name:15s} {solver:8s} batch {b:6d}: {r['env_steps_per_s']:12.0f} "
+              f"env-steps/s (compile {r['compile_s']:.1f} s, state "
+              f"{r['state_bytes_per_env'] / 1e3:.1f} kB/env){ratio}", flush=True)
   report = {"date": f"{started:%Y-%m-%d}", "device": info, "maze": args.maze, "rows": rows}
   if args.random_walk:
     caps = (50, 100) if quick else (500, 1000, 2000)
@@ -110,10 +117,10 @@ def main(args) -> int:
     for r in report["random_walk"]:
       rates = ", ".join(f"{100 * v:.1f}% within {k}" for k, v in r["success_within"].items())
       print(f"  random walk {r['maze']:10s} ({r['episodes']} episodes): {rates} steps")
-  print("\n| sensors | batch | env-steps/s | x Gazebo (5 steps/s/robot) | compile (s) |")
-  print("|---|---|---|---|---|")
+  print("\n| sensors | solver | batch | env-steps/s | x Gazebo (5 steps/s/robot) | compile (s) |")
+  print("|---|---|---|---|---|---|")
   for r in rows:
-    print(f"| {r['sensors']} | {r['batch']} | {r['env_steps_per_s']:.0f} | "
+    print(f"| {r['sensors']} | {r['solver']} | {r['batch']} | {r['env_steps_per_s']:.0f} | "
           f"{r['vs_gazebo_per_robot']:.0f}x | {r['compile_s']:.1f} |")
   if args.out:
     results.save_json(pathlib.Path(args.out), report)

@@ -167,7 +167,8 @@ def merge_walls(grid, cell: float, wall: float) -> np.ndarray:
 
 
 def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 20,
-               n_walls: int | None = None, model_name: str | None = None) -> str:
+               n_walls: int | None = None, model_name: str | None = None, *,
+               iterations: int = 100, tolerance: float = 1e-8, max_contacts: int = 0) -> str:
   """MJCF of the maze (floor, merged walls, red goal post) and the robot.
 
   The robot is a planar base (slide x, slide y, hinge yaw) driven by velocity actuators; its
@@ -181,6 +182,12 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 
   rounding (3e-6 over 320 wall-pressing steps; tests/test_maze_env.py); at 10 they drift to
   twice the distance from MuJoCo's float64 C engine (5.6e-3 rad against 2.9e-3). The C
   engine converges within 10 either way.
+
+  iterations and tolerance are the Newton solver's (MuJoCo's defaults 100 and 1e-8); MJX's
+  solver loop runs until every robot of a vmapped batch meets the tolerance, so a float32
+  batch can run to the cap. max_contacts > 0 keeps only the that many deepest chassis-wall
+  contacts (MJX's `max_contact_points`; exact while the chassis touches at most that many
+  walls at once), so the solver sees max_contacts contacts instead of one per wall.
 
   n_walls pads the walls to that many boxes with small ones 100 m outside the maze, which the
   robot never reaches, so that the scenes of several mazes have one model structure and one
@@ -206,9 +213,11 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 
   rgba = lambda k: " ".join(f"{v:.3g}" for v in COLORS[k]) + " 1"
   lx, ly, lz = r["lidar_pos"]
   camx, camy, camz = r["camera_pos"]
+  custom = (f'\n  <custom><numeric name="max_contact_points" data="{max_contacts}"/></custom>'
+            if max_contacts > 0 else "")
   return f"""<mujoco model="{model_name or 'turtlebot3_' + layout.name}">
   <compiler angle="radian"/>
-  <option timestep="{timestep}" integrator="implicitfast" ls_iterations="{ls_iterations}"/>
+  <option timestep="{timestep}" integrator="implicitfast" iterations="{iterations}" ls_iterations="{ls_iterations}" tolerance="{tolerance:g}"/>{custom}
   <asset>
     <material name="floor" rgba="{rgba('floor')}"/>
     <material name="wall" rgba="{rgba('wall')}"/>

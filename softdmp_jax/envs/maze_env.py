@@ -26,6 +26,15 @@ from softdmp_jax.envs.layout import (COLORS, GOAL_HEIGHT, GOAL_RADIUS, ROBOT, Ma
                                      load_layout, scene_mjcf)
 
 OBS_KEYS = ("lidar", "image", "pose", "goal")
+# Named physics-solver settings for benchmarks and comparisons (`softdmp bench env --solver`):
+# "default" is MazeOptions' own; "previous" the project's default before 2026-12-15;
+# "mujoco" MuJoCo's defaults (100 Newton iterations, 50 line-search steps, tolerance 1e-8,
+# every chassis-wall pair a contact).
+SOLVERS = {
+    "default": {},
+    "previous": dict(iterations=100, ls_iterations=20, tolerance=1e-8, max_contacts=0),
+    "mujoco": dict(iterations=100, ls_iterations=50, tolerance=1e-8, max_contacts=0),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,8 +43,10 @@ class MazeOptions:
 
   linear_velocity, angular_velocities: the ROBOTIS action table (m/s, rad/s).
   control_period: seconds per action; timestep: physics step (substeps = period / timestep).
-  ls_iterations: the constraint solver's line-search cap (MuJoCo's default 50 costs time in
-  float32 MJX without changing the trajectories: layout.scene_mjcf).
+  iterations, ls_iterations, tolerance: the Newton constraint solver's iteration cap, its
+  line-search cap and tolerance; max_contacts: chassis-wall contacts the solver sees (0: one
+  per wall); substep_unroll: `lax.scan` unroll of the substeps (layout.scene_mjcf,
+  docs/envs.md: chosen by measurement against MuJoCo's C engine).
   n_beams: lidar beams over 360 degrees (LDS-01 has 360); lidar_min/max: range (m);
   lidar_noise: Gaussian sigma (m), 0 for none. image_size: (H, W) or None for no camera;
   hfov: horizontal field of view (rad). goal_reach: centre distance (m) counted as reaching
@@ -50,7 +61,11 @@ class MazeOptions:
   angular_velocities: tuple = (1.5, 0.75, 0.0, -0.75, -1.5)
   control_period: float = 0.2
   timestep: float = 0.02
+  iterations: int = 8
   ls_iterations: int = 20
+  tolerance: float = 1e-6
+  max_contacts: int = 4
+  substep_unroll: int = 1
   n_beams: int = 24
   lidar_min: float = 0.12
   lidar_max: float = 3.5
@@ -74,8 +89,14 @@ class MazeOptions:
     ratio = self.control_period / self.timestep
     need(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
          f"control_period ({self.control_period}) must be a multiple of timestep ({self.timestep})")
-    need(isinstance(self.ls_iterations, int) and self.ls_iterations >= 1,
-         f"ls_iterations must be a positive integer, got {self.ls_iterations!r}")
+    for name in ("iterations", "ls_iterations", "substep_unroll"):
+      value = getattr(self, name)
+      need(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+           f"{name} must be a positive integer, got {value!r}")
+    need(isinstance(self.max_contacts, int) and self.max_contacts >= 0,
+         f"max_contacts must be an integer >= 0 (0: one contact per wall), got "
+         f"{self.max_contacts!r}")
+    need(self.tolerance > 0, f"tolerance must be > 0, got {self.tolerance!r}")
     need(1 <= self.n_beams <= 3600, f"n_beams must be in [1, 3600], got {self.n_beams}")
     need(0 <= self.lidar_min < self.lidar_max, "needs 0 <= lidar_min < lidar_max")
     need(self.lidar_noise >= 0, "lidar_noise must be >= 0")
@@ -155,7 +176,9 @@ class MazeEnv:
     n_walls = n_box if len(layouts) > 1 else None
     name = "turtlebot3_" + "+".join(l.name for l in layouts) if n_walls else None
     self.mj_models = tuple(mujoco.MjModel.from_xml_string(
-        scene_mjcf(l, options.timestep, options.ls_iterations, n_walls, name)) for l in layouts)
+        scene_mjcf(l, options.timestep, options.ls_iterations, n_walls, name,
+                   iterations=options.iterations, tolerance=options.tolerance,
+                   max_contacts=options.max_contacts)) for l in layouts)
     self.mj_model = self.mj_models[0]
     # this process's device: in a multi-process run jax.devices()[0] may be another's
     put = lambda m: mjx.put_model(m, device=jax.local_devices()[0])
@@ -267,7 +290,8 @@ class MazeEnv:
       d = mjx.step(model, d)
       return d, self.wall_distance(d.qpos, maze) < 0.0
 
-    data, touched = jax.lax.scan(substep, data, None, length=self.options.substeps)
+    data, touched = jax.lax.scan(substep, data, None, length=self.options.substeps,
+                                 unroll=self.options.substep_unroll)
     return data, jnp.any(touched)
 
   def _start_qpos(self, key, maze=0):

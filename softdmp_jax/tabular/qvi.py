@@ -100,8 +100,10 @@ def q_value_iteration(mdp: TabularMDP, eta, gamma, tol: float = 1e-6, max_iters:
   iteration converges from any start. `eta` and `gamma` may be arrays of any broadcastable
   shapes B (for example a whole eta grid): the lanes are laid on the minor axis of Q, split
   into chunks of `chunk` lanes that stay in cache, and each chunk runs its own `while_loop`
-  until its slowest lane converges. Pure and jit-able; eta and gamma may be traced, and
-  `jax.vmap` over eta, gamma or a batch of same-shape MDPs works too.
+  until its slowest lane converges. Pure and jit-able; eta and gamma may be traced.
+  `jax.vmap` over eta or gamma takes the same path as passing the batch as an array (a
+  custom batching rule), and a vmap over a batch of same-shape MDPs works too. (The custom
+  rule has no derivative rule: differentiate the fixed point, not the iteration.)
 
   Args:
     mdp: the MDP.
@@ -118,6 +120,37 @@ def q_value_iteration(mdp: TabularMDP, eta, gamma, tol: float = 1e-6, max_iters:
   """
   dtype = mdp.transitions.dtype
   eta, gamma = jnp.broadcast_arrays(jnp.asarray(eta, dtype), jnp.asarray(gamma, dtype))
+  return _qvi_batched(tol, max_iters, chunk, check_every)(mdp, eta, gamma)
+
+
+def _qvi_batched(tol, max_iters, chunk, check_every):
+  """QVI of an (eta, gamma) batch of one shape, as a function whose `jax.vmap` over eta or
+  gamma is the same call on the larger batch (so a vmapped call lays its lanes out on the
+  minor axis and chunks them like a batched one, instead of vmapping the while loops: 18x
+  slower on the 2-core CPU). A vmap over the MDP falls back to JAX's own batching."""
+
+  @jax.custom_batching.custom_vmap
+  def qvi(mdp, eta, gamma):
+    return _qvi_impl(mdp, eta, gamma, tol, max_iters, chunk, check_every)
+
+  @qvi.def_vmap
+  def rule(axis_size, in_batched, mdp, eta, gamma):
+    mdp_batched, eta_batched, gamma_batched = in_batched
+    if any(jax.tree.leaves(mdp_batched)):
+      axes = jax.tree.map(lambda b: 0 if b else None, mdp_batched)
+      out = jax.vmap(lambda m, e, g: _qvi_impl(m, e, g, tol, max_iters, chunk, check_every),
+                     in_axes=(axes, 0 if eta_batched else None, 0 if gamma_batched else None)
+                     )(mdp, eta, gamma)
+    else:
+      lead = lambda x, b: x if b else jnp.broadcast_to(x, (axis_size,) + x.shape)
+      out = qvi(mdp, lead(eta, eta_batched), lead(gamma, gamma_batched))
+    return out, jax.tree.map(lambda _: True, out)
+
+  return qvi
+
+
+def _qvi_impl(mdp, eta, gamma, tol, max_iters, chunk, check_every) -> QVIResult:
+  eta, gamma = jnp.broadcast_arrays(eta, gamma)
   batch = eta.shape
   n = math.prod(batch)
   if chunk is None:

@@ -107,7 +107,15 @@ SCHEMAS["maze_learning"] = {
         "max_episode_steps": Key("int", 1000, _positive, "truncation (control steps)"),
         "start_noise_xy": Key("float", 0.2, _NONNEG, "half-width (m) of the start box"),
         "start_noise_heading": Key("float", 0.3, _NONNEG, "heading noise (rad)"),
+        # the task's physics and timing (envs.maze_env.MazeOptions; its defaults are the
+        # paper's robot and the solver settings chosen in docs/envs.md)
+        "linear_velocity": Key("float", 0.15, _positive, "forward speed of every action (m/s)"),
+        "control_period": Key("float", 0.2, _positive, "seconds per action"),
+        "goal_reach": Key("float", 0.35, _positive, "centre distance (m) that reaches the goal"),
+        "iterations": Key("int", 8, _positive, "the physics solver's Newton iteration cap"),
         "ls_iterations": Key("int", 20, _positive, "the physics solver's line-search cap"),
+        "tolerance": Key("float", 1e-6, _positive, "the physics solver's tolerance"),
+        "max_contacts": Key("int", 4, _NONNEG, "chassis-wall contacts the solver sees (0: all)"),
     },
     "learning": {
         "seeds": Key("int", 5, _positive, "independent agents per configuration"),
@@ -117,6 +125,13 @@ SCHEMAS["maze_learning"] = {
         "buffer_size": Key("int", 10_000, _positive, "capacity of each replay buffer"),
         "batch_size": Key("int", 32, _positive, "minibatch per module and update"),
         "min_replay": Key("int", 1_000, _positive, "a module learns once its buffer holds this"),
+        "min_replay_negative": Key("int", 0, _NONNEG, "the same for softDMP-sep's negative "
+                                   "buffer (0: batch_size, one minibatch)"),
+        "behaviour": Key("str", "soft", _one_of("soft", "greedy", "boltzmann"),
+                         "acting reading: soft (the backup's etas), greedy (argmax + epsilon), "
+                         "boltzmann (tau0 / (1 + episode tau_k))"),
+        "tau0": Key("float", 1.0, _positive, "boltzmann: initial temperature"),
+        "tau_k": Key("float", 0.1, _NONNEG, "boltzmann: temperature decay per episode"),
         "train_every": Key("int", 1, _positive, "control steps per update"),
         "target_every": Key("int", 3_000, _positive, "control steps between target copies"),
         "explore_steps": Key("int", 20_000, _positive, "linear epsilon decay from 1"),
@@ -148,6 +163,8 @@ RUN_SCHEMA = {
     "alpha_minus": Key("float", None, _positive, "MaxPain: overrides alpha-"),
     "gamma": Key("float", None, _gamma, "overrides the discount (MaxPain: gamma+)"),
     "gamma_minus": Key("float", None, _gamma, "MaxPain: overrides gamma-"),
+    "behaviour": Key("str", None, _one_of("soft", "greedy", "boltzmann"),
+                     "overrides learning.behaviour"),
 }
 
 
@@ -260,6 +277,12 @@ def validate(raw: dict, where: str = "config") -> dict:
   if learns:
     out["run"] = _check_runs(where, raw.get("run"))
     learning = out["learning"]
+    if kind == "maze_learning":
+      for key in ("min_replay", "min_replay_negative", "batch_size"):
+        if learning[key] > learning["buffer_size"]:
+          raise ConfigError(f"{where}: learning.{key} ({learning[key]}) exceeds "
+                            f"learning.buffer_size ({learning['buffer_size']}): a buffer can "
+                            "never hold that many, so its module would never learn")
     if learning["n_steps"] % learning["chunk_steps"]:
       raise ConfigError(f"{where}: learning.n_steps ({learning['n_steps']}) must be a multiple "
                         f"of learning.chunk_steps ({learning['chunk_steps']})")
@@ -300,6 +323,8 @@ def _check_runs(where: str, runs) -> list[dict]:
       run["label"] = (run["method"].upper() if run["method"] in ("dqn", "dmp") else
                       f"{run['method']} eta={run['eta']:g}" if run["method"] == "sql" else
                       f"{run['method']} eta=({run['eta_plus']:g}, {run['eta_minus']:g})")
+      if run["behaviour"]:
+        run["label"] += f" [{run['behaviour']}]"
     out.append(run)
   labels = [r["label"] for r in out]
   dup = sorted({x for x in labels if labels.count(x) > 1})

@@ -165,7 +165,10 @@ METHOD_NAMES = {"dqn": "DQN", "sql": "SQL", "dmp": "DMP", "softdmp_one": "softDM
 def method_label(row: dict) -> str:
   """A summary row's legend: the method's name, with its eta where it has a grid."""
   name = METHOD_NAMES[row["method"]]
-  return name if row["method"] in ("dqn", "dmp") else f"{name} η={row['eta']}"
+  label = name if row["method"] in ("dqn", "dmp") else f"{name} η={row['eta']}"
+  if row.get("untrained_seeds"):  # never averaged in silently
+    label += f" [{row['untrained_seeds']}/{row['seeds']} seeds: a module never trained]"
+  return label
 
 
 def method_scatter(rows: list[dict], best: list[dict], title: str):
@@ -183,10 +186,19 @@ def method_scatter(rows: list[dict], best: list[dict], title: str):
     if r["method"] not in ("dqn", "dmp"):
       ax.annotate(r["eta"], (r["step_length_mean"], r["collisions_mean"]), fontsize=5,
                   color=c, alpha=0.8, xytext=(2, 2), textcoords="offset points")
+    if r.get("untrained_seeds"):
+      ax.scatter(r["step_length_mean"], r["collisions_mean"], s=60, marker="x", color="red",
+                 linewidths=1.0)
   for r in best:
     ax.errorbar(r["step_length_mean"], r["collisions_mean"], xerr=r["step_length_seed_std"],
                 yerr=r["collisions_seed_std"], fmt="o", ms=8, capsize=3,
                 color=colors[r["method"]], label=method_label(r))
+    if "seed_points" in r:  # every seed of the best configurations
+      xs, ys = r["seed_points"]
+      ax.scatter(xs, ys, s=10, marker="D", color=colors[r["method"]], alpha=0.6,
+                 edgecolors="none")
+  if any(r.get("untrained_seeds") for r in rows):
+    ax.scatter([], [], s=60, marker="x", color="red", label="a module never trained")
   ax.set_xlabel("average step length per episode")
   ax.set_ylabel("average collisions per episode")
   ax.grid(alpha=0.3)

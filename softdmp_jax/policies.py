@@ -42,18 +42,46 @@ class HParams:
     return cls(eta=pair(0), alpha=pair(2), gamma=pair(4), epsilon=args[6])
 
 
-def behaviour_probs(method: str, q_s: jax.Array, hp) -> jax.Array:
+# Readings of the behaviour policy (the paper leaves it open; docs/reproduction.md):
+# "soft": Boltzmann at the backup's etas (pi ∝ exp(eta Q)); "greedy": the argmax sub-policies
+# (eta = +inf, flipped argmax of Q-), epsilon-greedy over the same hard-max mixture;
+# "boltzmann": softmax with its own temperature tau_i = tau0 / (1 + i tau_k), i the episode
+# (the earlier DMP's), i.e. eta+ = 1 / tau and eta- = -1 / tau for acting only.
+BEHAVIOURS = ("soft", "greedy", "boltzmann")
+
+
+def acting_etas(reading, eta, tau) -> jax.Array:
+  """The etas the behaviour policy acts with, [M, ...], for a reading index into BEHAVIOURS
+  (static or traced); the backup keeps `eta`. tau: the Boltzmann temperature (> 0)."""
+  eta = jnp.asarray(eta)
+  sign = jnp.where(jnp.arange(eta.shape[0]).reshape((-1,) + (1,) * (eta.ndim - 1)) == 0,
+                   1.0, -1.0)
+  greedy = sign * jnp.inf
+  boltz = sign / jnp.asarray(tau, eta.dtype)
+  reading = jnp.asarray(reading)
+  return jnp.where(reading == 0, eta, jnp.where(reading == 1, greedy, boltz)).astype(eta.dtype)
+
+
+def behaviour_probs(method: str, q_s: jax.Array, hp, eta_act=None) -> jax.Array:
   """The behaviour policy at the agents' states, before exploration.
 
-  q_s: [M, A, ...] (agents trailing); hp leaves [M, ...]. Returns [A, ...].
+  q_s: [M, A, ...] (agents trailing); hp leaves [M, ...]. eta_act: the etas the sub-policies
+  act with (`acting_etas`), default hp.eta; the hard-max weight always compares the values
+  at the backup's etas. Returns [A, ...].
   """
+  eta_act = hp.eta if eta_act is None else eta_act
   if method == "sql":
-    return ops.soft_policy(q_s[0], jnp.abs(hp.eta[0]), axis=0)
-  v_plus = ops.mellowmax(q_s[0], hp.eta[0], axis=0)
-  v_minus = ops.mellowmax(q_s[1], hp.eta[1], axis=0)
-  w = ops.hard_max_weight(v_plus, v_minus)
-  return ops.mix_policies(ops.soft_policy(q_s[0], hp.eta[0], axis=0),
-                          ops.flipped_policy(q_s[1], hp.eta[1], axis=0), w, axis=0)
+    return ops.soft_policy(q_s[0], jnp.abs(eta_act[0]), axis=0)
+  return ops.mix_policies(ops.soft_policy(q_s[0], eta_act[0], axis=0),
+                          ops.flipped_policy(q_s[1], eta_act[1], axis=0),
+                          acts_from_plus(q_s, hp), axis=0)
+
+
+def acts_from_plus(q_s: jax.Array, hp) -> jax.Array:
+  """MaxPain's hard-max weight w = 1[V+ >= |V-|] at the backup's etas: 1 where the agent
+  acts from pi+, 0 where from the flipped ¬pi-. q_s: [2, A, ...]."""
+  return ops.hard_max_weight(ops.mellowmax(q_s[0], hp.eta[0], axis=0),
+                             ops.mellowmax(q_s[1], hp.eta[1], axis=0))
 
 
 def sample_action(probs: jax.Array, epsilon, u_explore, u_policy) -> jax.Array:

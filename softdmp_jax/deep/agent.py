@@ -19,9 +19,16 @@ every method costs about what one method alone costs (three programs in turn cos
 as much). The price is an idle second network and an empty second buffer for SQL agents.
 
 Acting ([softDMP] Section IV.B, `policies.behaviour_probs`): SQL from pi ∝ exp(eta Q);
-MaxPain from w pi+ + (1 - w) ¬pi- with hard-max weighting. Exploration on top (project
+MaxPain from w pi+ + (1 - w) ¬pi- with hard-max weighting. Which etas the sub-policies act
+with is the agent's `behaviour` reading (policies.BEHAVIOURS: the backup's etas, greedy, or
+a Boltzmann temperature schedule); the paper does not say. Exploration on top (project
 choice): with probability eps_t a uniform action, eps_t decaying linearly from 1 to the
 agent's `epsilon` over `explore_steps`.
+
+Each module learns once its own buffer holds its warm-up (`DeepConfig.min_replay`, and
+`min_replay_negative` for softDMP-sep's negative buffer, which fills slowly: D is near 1 only
+for pain-seeking actions). Every agent records diagnostics (`Diagnostics`): updates per
+module, steps acting from pi+, and the state values in wall-contact and free states.
 
 Every agent learns online from its own robot; the batch is over agents. eta, alpha, gamma,
 epsilon and kind are traced leaves (`DeepHParams`), so one program serves a whole
@@ -37,12 +44,14 @@ from typing import Callable, NamedTuple
 import flax.struct
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from softdmp_jax import operators as ops
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.networks import FusionQNet, resolve_conv
-from softdmp_jax.policies import HParams, behaviour_probs, module_update_mask, sample_action
+from softdmp_jax.policies import (BEHAVIOURS, HParams, acting_etas, acts_from_plus,
+                                  behaviour_probs, module_update_mask, sample_action)
 
 KINDS = ("sql", "softdmp_one", "softdmp_sep")
 # The paper's five methods and the kind each one is (dqn and dmp with their etas fixed).
@@ -57,7 +66,9 @@ class DeepHParams:
   eta, alpha, gamma: [2], modules [Q+, Q-] (SQL: [Q, unused]). epsilon: final exploration
   probability. kind: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (KINDS). maze: int32, the
   index of the agent's maze in an env of several (`make_env([...])`; 0 in a one-maze env), so
-  one program can train on several mazes at once.
+  one program can train on several mazes at once. behaviour: int32, the acting reading
+  (index into policies.BEHAVIOURS); tau0, tau_k: the "boltzmann" reading's temperature
+  schedule tau_i = tau0 / (1 + i tau_k) over the agent's episodes i.
   """
 
   eta: jax.Array
@@ -66,6 +77,9 @@ class DeepHParams:
   epsilon: jax.Array
   kind: jax.Array
   maze: jax.Array
+  behaviour: jax.Array
+  tau0: jax.Array
+  tau_k: jax.Array
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +89,8 @@ class DeepConfig:
   n_steps: control steps per agent, run in
   chunks of chunk_steps (one compiled chunk; the host loops and shows progress).
   buffer_size: capacity of each replay buffer; batch_size: minibatch per module and update;
-  min_replay: a module learns once its buffer holds this many; train_every: env steps per
+  min_replay: a module learns once its buffer holds this many; min_replay_negative: the same
+  for softDMP-sep's negative buffer (None: batch_size, one minibatch); train_every: env steps per
   update; target_every: env steps between hard target copies. explore_steps: length of the
   linear epsilon decay. optimizer: the update direction ("sgd", "adam" or "rmsprop") after
   clipping the gradient to max_grad_norm; the step is the agent's alpha times it. huber_delta:
@@ -91,6 +106,7 @@ class DeepConfig:
   buffer_size: int = 10_000
   batch_size: int = 32
   min_replay: int = 1_000
+  min_replay_negative: int | None = None
   train_every: int = 1
   target_every: int = 3_000
   explore_steps: int = 20_000
@@ -111,9 +127,23 @@ class DeepConfig:
       value = getattr(self, name)
       if not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    neg = self.min_replay_negative
+    if neg is not None and (not isinstance(neg, int) or neg < 1):
+      raise ValueError(f"min_replay_negative must be a positive integer or None, got {neg!r}")
+    for name, warm in (("min_replay", self.min_replay),
+                       ("min_replay_negative", self.warmup[1]), ("batch_size", self.batch_size)):
+      if warm > self.buffer_size:
+        raise ValueError(f"{name} ({warm}) exceeds buffer_size ({self.buffer_size}): a buffer "
+                         "can never hold that many, so its module would never learn")
     if self.n_steps % self.chunk_steps:
       raise ValueError(f"n_steps ({self.n_steps}) must be a multiple of chunk_steps "
                        f"({self.chunk_steps})")
+
+  @property
+  def warmup(self) -> tuple[int, int]:
+    """Transitions each buffer needs before its module learns: (shared or positive, negative)."""
+    neg = self.batch_size if self.min_replay_negative is None else self.min_replay_negative
+    return self.min_replay, neg
 
   @property
   def num_chunks(self) -> int:
@@ -129,7 +159,22 @@ class Episodes:
   collisions: jax.Array
   ret: jax.Array
   success: jax.Array
+  bumps: jax.Array
   count: jax.Array
+
+
+@flax.struct.dataclass
+class Diagnostics:
+  """What one agent's modules did: updates [2] (gradient updates made per module);
+  acted_plus: control steps in which a MaxPain agent's hard-max weight chose pi+ (w = 1);
+  value_sum [2, 2]: sums of V+ (module 0; SQL's V) and |V-| (module 1) at the backup's etas
+  over the states visited, [module, (free, wall contact)]; value_n [2]: states counted,
+  (free, contact); a state is in contact when the step into it touched a wall."""
+
+  updates: jax.Array
+  acted_plus: jax.Array
+  value_sum: jax.Array
+  value_n: jax.Array
 
 
 @flax.struct.dataclass
@@ -144,8 +189,10 @@ class AgentState:
   key: jax.Array
   t: jax.Array  # control steps taken (equal across a batch)
   ep_return: jax.Array
+  ep_bumps: jax.Array  # contact onsets in the running episode
   episodes: Episodes
   loss: jax.Array  # [2], the last update's TD loss per module
+  diag: Diagnostics
 
 
 class DeepTrainer(NamedTuple):
@@ -224,20 +271,26 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     e = config.max_episodes
     episodes = Episodes(length=jnp.zeros(e, jnp.int32), collisions=jnp.zeros(e, jnp.int32),
                         ret=jnp.zeros(e, jnp.float32), success=jnp.zeros(e, bool),
-                        count=jnp.int32(0))
+                        bumps=jnp.zeros(e, jnp.int32), count=jnp.int32(0))
+    diag = Diagnostics(updates=jnp.zeros(2, jnp.int32), acted_plus=jnp.int32(0),
+                       value_sum=jnp.zeros((2, 2), jnp.float32),
+                       value_n=jnp.zeros(2, jnp.int32))
     return AgentState(env=env_state, params=params, target=params,
                       opt=per_module(tx.init)(params),
                       replay=rb.init_replay(example, config.buffer_size, 2),
                       key=k_agent, t=jnp.int32(0), ep_return=jnp.float32(0),
-                      episodes=episodes, loss=jnp.zeros(2, jnp.float32))
+                      ep_bumps=jnp.int32(0), episodes=episodes,
+                      loss=jnp.zeros(2, jnp.float32), diag=diag)
 
   def act(agent: AgentState, hp: DeepHParams) -> AgentState:
     """One control step: choose, step the robot, store the transition, file the episode."""
     key, k_u, k_route = jax.random.split(agent.key, 3)
     obs = agent.env.obs
     q = per_module(net.apply, (0, None))(agent.params, obs)  # [2, A]
-    probs = jnp.where(hp.kind == 0, behaviour_probs("sql", q, hp),
-                      behaviour_probs("softdmp_one", q, hp))
+    tau = hp.tau0 / (1.0 + agent.episodes.count.astype(jnp.float32) * hp.tau_k)
+    eta_act = acting_etas(hp.behaviour, hp.eta, tau)
+    probs = jnp.where(hp.kind == 0, behaviour_probs("sql", q, hp, eta_act),
+                      behaviour_probs("softdmp_one", q, hp, eta_act))
     u = jax.random.uniform(k_u, (2,))
     eps = exploration(agent.t, hp.epsilon, config.explore_steps)
     a = sample_action(probs, eps, u[0], u[1])
@@ -248,6 +301,9 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     negative = (hp.kind == 2) & (d_mask[1] > 0.5)
     replay = rb.add(agent.replay, transition, jnp.stack([~negative, negative]))
     ep_return = agent.ep_return + nxt.reward
+    # a bump is a contact that starts: this step touched, the one before (same episode) did not
+    was_touching = agent.env.info["collision"] & (agent.env.metrics["episode_length"] > 0)
+    ep_bumps = agent.ep_bumps + (nxt.info["collision"] & ~was_touching).astype(jnp.int32)
     ended = nxt.done | nxt.truncated
     ep, m = agent.episodes, nxt.info["episode_metrics"]
     slot = jnp.where(ended, ep.count, config.max_episodes)
@@ -256,9 +312,18 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
         collisions=ep.collisions.at[slot].set(m["collisions"], mode="drop"),
         ret=ep.ret.at[slot].set(ep_return, mode="drop"),
         success=ep.success.at[slot].set(m["success"], mode="drop"),
+        bumps=ep.bumps.at[slot].set(ep_bumps, mode="drop"),
         count=ep.count + ended.astype(jnp.int32))
+    values = jnp.stack([ops.mellowmax(q[0], hp.eta[0]), jnp.abs(ops.mellowmax(q[1], hp.eta[1]))])
+    contact = was_touching.astype(jnp.int32)  # the state acted in
+    d = agent.diag
+    diag = d.replace(
+        acted_plus=d.acted_plus + ((hp.kind != 0) & (acts_from_plus(q, hp) > 0.5)),
+        value_sum=d.value_sum.at[:, contact].add(values),
+        value_n=d.value_n.at[contact].add(1))
     return agent.replace(env=nxt, replay=replay, key=key, t=agent.t + 1,
-                         ep_return=jnp.where(ended, 0.0, ep_return), episodes=episodes)
+                         ep_return=jnp.where(ended, 0.0, ep_return),
+                         ep_bumps=jnp.where(ended, 0, ep_bumps), episodes=episodes, diag=diag)
 
   def learn(agent: AgentState, hp: DeepHParams) -> AgentState:
     """One minibatch update of every live module whose buffer holds min_replay transitions."""
@@ -268,7 +333,7 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
                for m, k in enumerate((k0, k1))]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *batches)  # module axis first
     live = jnp.stack([True, hp.kind != 0])
-    ready = live & (agent.replay.size[buffers] >= config.min_replay)
+    ready = live & (agent.replay.size[buffers] >= jnp.asarray(config.warmup)[buffers])
     r = jnp.stack([module_rewards(hp.kind, batch["reward"][m])[m] for m in range(2)])
     loss_fn = lambda p, tp, b, rm, e, g: td_loss(net.apply, p, tp, b, rm, e, g,
                                                   config.huber_delta)
@@ -282,8 +347,9 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
       return pick(p_new, p), pick(o_new, o_old)
 
     params, opt = per_module(apply)(agent.params, updates, opt, agent.opt, hp.alpha, ready)
+    diag = agent.diag.replace(updates=agent.diag.updates + ready.astype(jnp.int32))
     return agent.replace(params=params, opt=opt, key=key,
-                         loss=jnp.where(ready, loss, agent.loss))
+                         loss=jnp.where(ready, loss, agent.loss), diag=diag)
 
   def batch_step(state: AgentState, hp: DeepHParams) -> AgentState:
     state = jax.vmap(act)(state, hp)
@@ -307,12 +373,13 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
 
 def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.025,
                 alpha_minus=0.001, gamma=0.9, gamma_plus=0.99, gamma_minus=0.9,
-                epsilon=0.05, maze=0) -> DeepHParams:
+                epsilon=0.05, maze=0, behaviour="soft", tau0=1.0, tau_k=0.1) -> DeepHParams:
   """Hyperparameters of one of the paper's methods, any batch shape (arrays broadcast);
   defaults are the paper's U-maze/T-maze settings (Section V.C). dqn and dmp fix their etas
   to +inf and (+inf, -inf). For SQL/DQN, alpha and gamma are its own; for the MaxPain
   methods alpha and gamma_plus are Q+'s, alpha_minus and gamma_minus Q-'s. maze: the maze
-  index in an env of several."""
+  index in an env of several. behaviour: a name in policies.BEHAVIOURS (or its index, any
+  batch shape); tau0, tau_k: the "boltzmann" reading's temperature schedule."""
   if method not in METHODS:
     raise ValueError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
   inf = lambda like: jnp.full(jnp.shape(like) if like is not None else (), jnp.inf)
@@ -327,11 +394,23 @@ def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.02
     eta_plus, eta_minus, gamma_plus, alpha_minus, gamma_minus = eta, 0.0, gamma, 0.0, 0.0
   elif eta_plus is None or eta_minus is None:
     raise ValueError(f"{method} needs eta_plus and eta_minus")
+  if isinstance(behaviour, str):
+    if behaviour not in BEHAVIOURS:
+      raise ValueError(f"unknown behaviour {behaviour!r}; choose one of {BEHAVIOURS}")
+    behaviour = BEHAVIOURS.index(behaviour)
+  if not np.all(np.asarray(tau0) > 0) or not np.all(np.asarray(tau_k) >= 0):
+    raise ValueError(f"the temperature schedule needs tau0 > 0 and tau_k >= 0, got {tau0}, "
+                     f"{tau_k}")
   hp = HParams.maxpain(eta_plus, eta_minus, alpha, alpha_minus, gamma_plus, gamma_minus, epsilon)
-  shape = hp.epsilon.shape
+  shape = jnp.broadcast_shapes(hp.epsilon.shape, jnp.shape(behaviour), jnp.shape(tau0),
+                               jnp.shape(tau_k))
+  hp = jax.tree.map(lambda x: jnp.broadcast_to(x, shape + x.shape[len(hp.epsilon.shape):]), hp)
+  f32 = lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), shape)
   return DeepHParams(eta=hp.eta, alpha=hp.alpha, gamma=hp.gamma, epsilon=hp.epsilon,
                      kind=jnp.full(shape, kind, jnp.int32),
-                     maze=jnp.broadcast_to(jnp.asarray(maze, jnp.int32), shape))
+                     maze=jnp.broadcast_to(jnp.asarray(maze, jnp.int32), shape),
+                     behaviour=jnp.broadcast_to(jnp.asarray(behaviour, jnp.int32), shape),
+                     tau0=f32(tau0), tau_k=f32(tau_k))
 
 
 def stack_hparams(hps: list[DeepHParams]) -> DeepHParams:

@@ -51,18 +51,25 @@ def build_env(env_cfg: dict, mazes=None):
                   max_episode_steps=env_cfg["max_episode_steps"],
                   start_noise_xy=env_cfg["start_noise_xy"],
                   start_noise_heading=env_cfg["start_noise_heading"],
-                  ls_iterations=env_cfg["ls_iterations"], final_obs=True)
+                  **{k: env_cfg[k] for k in ENV_TASK_KEYS}, final_obs=True)
+
+
+# [env] keys passed to make_env under their own names
+ENV_TASK_KEYS = ("linear_velocity", "control_period", "goal_reach", "iterations",
+                 "ls_iterations", "tolerance", "max_contacts")
 
 
 # The [learning] keys that shape the compiled program (DeepConfig), as opposed to the
 # per-agent hyperparameters (alpha, gamma, epsilon), which are traced leaves.
 PROGRAM_KEYS = ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
-                "train_every", "target_every", "explore_steps", "optimizer", "max_grad_norm",
+                "min_replay_negative", "train_every", "target_every", "explore_steps", "optimizer", "max_grad_norm",
                 "huber_delta", "max_episodes", "hidden")
 
 
 def deep_config(learning: dict) -> DeepConfig:
-  return DeepConfig(**{k: learning[k] for k in PROGRAM_KEYS})
+  cfg = {k: learning[k] for k in PROGRAM_KEYS}
+  cfg["min_replay_negative"] = cfg["min_replay_negative"] or None  # TOML's 0: one minibatch
+  return DeepConfig(**cfg)
 
 
 def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) -> DeepHParams:
@@ -83,12 +90,15 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) ->
         gamma=pick(run, "gamma", learning["gamma"]),
         gamma_plus=pick(run, "gamma", learning["gamma_plus"]),
         gamma_minus=pick(run, "gamma_minus", learning["gamma_minus"]),
-        epsilon=np.full(seeds, learning["epsilon"], np.float32), maze=maze))
+        epsilon=np.full(seeds, learning["epsilon"], np.float32), maze=maze,
+        behaviour=run.get("behaviour") or learning["behaviour"], tau0=learning["tau0"],
+        tau_k=learning["tau_k"]))
   return stack_hparams(hps)
 
 
-EPISODE_FIELDS = ("length", "collisions", "ret", "success", "count")
-AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS
+EPISODE_FIELDS = ("length", "collisions", "ret", "success", "bumps", "count")
+DIAG_FIELDS = ("updates", "acted_plus", "value_sum", "value_n")
+AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS + DIAG_FIELDS
 
 
 def _agent_arrays(state, n, labels) -> dict:
@@ -97,7 +107,8 @@ def _agent_arrays(state, n, labels) -> dict:
   ep = state.episodes
   return {"labels": np.asarray(labels), "steps": get(state.t), "loss": get(state.loss),
           "replay_added": get(state.replay.added),
-          **{k: get(getattr(ep, k)) for k in EPISODE_FIELDS}}
+          **{k: get(getattr(ep, k)) for k in EPISODE_FIELDS},
+          **{k: get(getattr(state.diag, k)) for k in DIAG_FIELDS}}
 
 
 def _train(cfg, learning, env, hp, keys, labels, work_dir, progress, log, resume):
@@ -352,7 +363,10 @@ def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
 def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[list, list]:
   """summary.csv and the figures of one maze sweep; returns (best rows, figure names)."""
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
-  per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds] for k in EPISODE_FIELDS}
+  # files written before the diagnostics lack them: their summary keeps its old columns
+  fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added", "steps")
+            if k in agents or k in ("length", "collisions", "ret", "success", "count")]
+  per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds] for k in fields}
              for i in range(len(cfg["run"]))}
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
@@ -370,8 +384,11 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
                                 learning["smooth"], f"{where}: best eta per method, {title}")
     results.save_figure(out_dir / "learning_curves.png", fig)
     plots.plt.close(fig)
-    fig = plots.method_scatter(rows, best, f"{where}: {status}average over "
-                               f"learning, {seeds} seeds; lower left is better")
+    with_seeds = [{**r, "seed_points": tuple(curves[r["label"]][k].mean(1) for k in
+                                             ("step length", "collisions"))}
+                  if curves[r["label"]]["step length"].shape[1] else r for r in best]
+    fig = plots.method_scatter(rows, with_seeds, f"{where}: {status}average over "
+                               f"learning, {seeds} seeds (diamonds: each seed of the best); lower left is better")
     results.save_figure(out_dir / "scatter.png", fig)
     plots.plt.close(fig)
     figures = ["learning_curves.png", "scatter.png"]
@@ -445,7 +462,62 @@ def summarize(cfg, per_run) -> tuple[list[dict], dict]:
         "step_length_last_quarter": float(length[:, tail].mean()) if common else nan,
         "collisions_last_quarter": float(coll[:, tail].mean()) if common else nan,
     })
+    if "updates" in d:
+      rows[-1].update(diagnostics(run, d, length, coll, common, tail))
   return rows, curves
+
+
+def bootstrap_ci(per_seed: np.ndarray, level: float = 0.95, n: int = 10_000,
+                 seed: int = 0) -> tuple[float, float]:
+  """The `level` percentile-bootstrap interval of the mean of per-seed values (NaN if none)."""
+  x = np.asarray(per_seed, np.float64)
+  x = x[np.isfinite(x)]
+  if len(x) == 0:
+    return math.nan, math.nan
+  means = np.random.default_rng(seed).choice(x, (n, len(x))).mean(1)
+  lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+  return float(lo), float(hi)
+
+
+def untrained_modules(method: str, updates: np.ndarray) -> np.ndarray:
+  """Per agent, whether a module its method uses made no gradient update. updates: [N, 2]."""
+  live = np.array([True, method not in ("sql", "dqn")])
+  return np.any((np.asarray(updates) == 0) & live, axis=1)
+
+
+def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
+  """A configuration's diagnostic columns: seed intervals, last-quarter success and bumps,
+  what each module trained on (updates, routed transitions) and how the agents acted."""
+  nan = math.nan
+  seed_len = length.mean(1) if common else np.full(len(length), nan)
+  seed_coll = coll.mean(1) if common else np.full(len(coll), nan)
+  bumps = d["bumps"][:, :common].astype(np.float64)
+  added = d["replay_added"].astype(np.float64)
+  maxpain = run["method"] not in ("sql", "dqn")
+  values = d["value_sum"] / np.maximum(d["value_n"][:, None, :], 1)  # [N, module, state]
+  steps = np.maximum(d["steps"].astype(np.float64), 1)
+  lo_l, hi_l = bootstrap_ci(seed_len)
+  lo_c, hi_c = bootstrap_ci(seed_coll)
+  untrained = untrained_modules(run["method"], d["updates"])
+  return {
+      "step_length_ci95": f"[{lo_l:.1f}, {hi_l:.1f}]",
+      "collisions_ci95": f"[{lo_c:.1f}, {hi_c:.1f}]",
+      "success_last_quarter": float(d["success"][:, tail].mean()) if common else nan,
+      "bumps_mean": float(bumps.mean()) if common else nan,
+      "bumps_last_quarter": float(bumps[:, tail].mean()) if common else nan,
+      "untrained_seeds": int(untrained.sum()),
+      "updates_plus_min": int(d["updates"][:, 0].min()),
+      "updates_minus_min": int(d["updates"][:, 1].min()) if maxpain else "",
+      "routed_negative_frac": (float((added[:, 1] / np.maximum(added.sum(1), 1)).mean())
+                               if run["method"] == "softdmp_sep" else ""),
+      "acting_plus_frac": float((d["acted_plus"] / steps).mean()) if maxpain else "",
+      "contact_state_frac": float((d["value_n"][:, 1] / np.maximum(
+          d["value_n"].sum(1), 1)).mean()),
+      "v_plus_free": float(values[:, 0, 0].mean()),
+      "v_plus_contact": float(values[:, 0, 1].mean()),
+      "v_minus_abs_free": float(values[:, 1, 0].mean()) if maxpain else "",
+      "v_minus_abs_contact": float(values[:, 1, 1].mean()) if maxpain else "",
+  }
 
 
 def best_per_method(rows: list[dict]) -> list[dict]:

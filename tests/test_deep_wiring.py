@@ -1,0 +1,151 @@
+"""The deep learner's wiring: which module trains, on which buffer, and how DMP acts.
+
+One tiny lidar-only U-maze trainer (8 beams, no camera, 16-unit network) serves every check,
+so the file compiles a handful of small programs."""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from softdmp_jax import operators as ops
+from softdmp_jax.config import ConfigError, load_config
+from softdmp_jax.deep import replay as rb
+from softdmp_jax.deep.agent import DeepConfig, hparams_for, make_train, stack_hparams
+from softdmp_jax.deep.sweep import untrained_modules
+from softdmp_jax.envs.maze_env import make_env
+from softdmp_jax.policies import acting_etas, behaviour_probs
+
+INF = float("inf")
+BATCH = 8
+
+
+@pytest.fixture(scope="module")
+def trainer():
+  env = make_env("umaze", image_size=None, obs_keys=("lidar",), n_beams=8, final_obs=True)
+  cfg = DeepConfig(n_steps=40, chunk_steps=40, buffer_size=64, batch_size=BATCH, min_replay=16,
+                   explore_steps=10, hidden=16)
+  return make_train(env, cfg)
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(trainer):
+  return (jax.jit(trainer.init), jax.jit(jax.vmap(trainer.learn)), jax.jit(trainer.chunk),
+          jax.jit(jax.vmap(trainer.act)))
+
+
+def _module(params, m):
+  return jax.tree.map(lambda x: x[:, m], params)
+
+
+def test_a_zero_learning_rate_freezes_that_module_only(trainer):
+  """alpha- = 0 leaves Q-'s parameters where they started while Q+ moves; alpha+ = 0 the
+  reverse (softDMP-one and -sep, 40 steps with updates from step 16)."""
+  init, _, chunk, _ = _jitted(trainer)
+  kw = dict(eta_plus=jnp.full(2, 10.0), eta_minus=jnp.full(2, -10.0))
+  hp = stack_hparams([hparams_for("softdmp_one", alpha=0.05, alpha_minus=0.0, **kw),
+                      hparams_for("softdmp_sep", alpha=0.0, alpha_minus=0.05, **kw)])
+  state0 = init(jax.random.split(jax.random.key(0), 4), hp)
+  state = chunk(state0, hp)
+  moved = lambda m: np.array([max(float(jnp.abs(a - b)[i].max()) for a, b in zip(
+      jax.tree.leaves(_module(state.params, m)), jax.tree.leaves(_module(state0.params, m))))
+      for i in range(4)])
+  plus, minus = moved(0), moved(1)
+  assert (plus[:2] > 0).all() and (minus[:2] == 0).all(), (plus, minus)
+  # the sep agents' Q+ is frozen; their Q- trained once its own buffer held a minibatch
+  assert (plus[2:] == 0).all(), plus
+  updates = np.asarray(state.diag.updates)
+  assert (updates[:2] > 0).all()  # updates are counted whatever the step size
+  for i in (2, 3):
+    if int(state.replay.size[i, 1]) >= BATCH:
+      assert minus[i] > 0 and updates[i, 1] > 0
+    else:
+      assert updates[i, 1] == 0
+
+
+def _filled(state, rewards_per_buffer):
+  """The state with both buffers full of copies of its current transition, each buffer's
+  reward set to rewards_per_buffer[k] and every transition terminal."""
+  data = state.replay.data
+  n, k, cap = data["reward"].shape
+  obs = jax.tree.map(lambda x: jnp.broadcast_to(x[:, None, None], (n, k, cap) + x.shape[1:]),
+                     state.env.obs)
+  reward = jnp.broadcast_to(jnp.asarray(rewards_per_buffer, jnp.float32)[None, :, None],
+                            (n, k, cap))
+  data = {**data, "obs": obs, "next_obs": obs, "reward": reward,
+          "terminal": jnp.ones((n, k, cap), bool)}
+  full = jnp.full((n, k), cap, jnp.int32)
+  return state.replace(replay=rb.Replay(data=data, ptr=jnp.zeros_like(full), size=full,
+                                        added=full))
+
+
+def test_sep_modules_read_their_own_buffers(trainer):
+  """Buffer 0 holds only r = +1, buffer 1 only r = -1, every transition terminal: one update's
+  loss is ~huber(1) where a module saw its own reward and ~0 where it saw the other buffer's
+  (r+ of -1 and r- of +1 are 0). softDMP-sep: Q+ reads buffer 0, Q- buffer 1; softDMP-one:
+  both read buffer 0, so its Q- sees r- = 0."""
+  init, learn, _, _ = _jitted(trainer)
+  kw = dict(eta_plus=jnp.full(1, 10.0), eta_minus=jnp.full(1, -10.0))
+  hp = stack_hparams([hparams_for("softdmp_sep", **kw), hparams_for("softdmp_one", **kw)])
+  state = _filled(init(jax.random.split(jax.random.key(1), 2), hp), [1.0, -1.0])
+  loss = np.asarray(learn(state, hp).loss)
+  q_scale = 0.2  # the untrained network's |Q| stays well below 1 (checked below)
+  assert loss[0, 0] > 0.5 - q_scale and loss[0, 1] > 0.5 - q_scale, loss   # sep: own buffers
+  assert loss[1, 0] > 0.5 - q_scale and loss[1, 1] < 0.05, loss            # one: shared buffer
+  q = jax.vmap(lambda p: trainer.network.apply(jax.tree.map(lambda x: x[0, 0], p),
+                                               jax.tree.map(lambda x: x[0], state.env.obs)))
+  assert float(jnp.abs(q(jax.tree.map(lambda x: x[None], state.params))).max()) < q_scale
+
+
+def test_dmp_acts_from_q_plus_or_the_flipped_q_minus():
+  """DMP's behaviour policy is the one-hot argmax Q+ where V+ >= |V-| (max Q+ >= |min Q-|)
+  and the argmax of Q- (the least punished action) otherwise."""
+  rng = np.random.default_rng(0)
+  q_plus = rng.uniform(0, 1, (5, 200)).astype(np.float32)
+  q_minus = -rng.uniform(0, 1, (5, 200)).astype(np.float32)
+  hp = hparams_for("dmp")
+  hp = hp.replace(eta=hp.eta[:, None])  # [2] -> [2, 1]: modules first, agents trailing
+  probs = np.asarray(behaviour_probs("softdmp_one", jnp.stack([q_plus, q_minus]), hp))
+  use_plus = q_plus.max(0) >= np.abs(q_minus.min(0))
+  assert use_plus.any() and (~use_plus).any()
+  expected = np.where(use_plus, q_plus.argmax(0), q_minus.argmax(0))
+  np.testing.assert_array_equal(probs.argmax(0), expected)
+  np.testing.assert_allclose(probs.max(0), 1.0)
+
+
+def test_acting_readings():
+  """soft keeps the backup's etas; greedy acts at (+inf, -inf); boltzmann at (1/tau, -1/tau).
+  Under greedy, SQL at eta = 0 is the argmax of Q, not a uniform policy."""
+  eta = jnp.asarray([0.0, -5.0])
+  np.testing.assert_array_equal(acting_etas(0, eta, 0.5), eta)
+  np.testing.assert_array_equal(acting_etas(1, eta, 0.5), [INF, -INF])
+  np.testing.assert_allclose(acting_etas(2, eta, 0.5), [2.0, -2.0])
+  q = jnp.asarray([[0.1, 0.3, 0.2], [0.0, 0.0, 0.0]])
+  hp = hparams_for("sql", eta=0.0)
+  soft = behaviour_probs("sql", q[:, :, None], hp.replace(eta=hp.eta[:, None]))[:, 0]
+  greedy = behaviour_probs("sql", q[:, :, None], hp.replace(eta=hp.eta[:, None]),
+                           acting_etas(1, hp.eta, 1.0)[:, None])[:, 0]
+  np.testing.assert_allclose(soft, 1 / 3, rtol=1e-6)
+  np.testing.assert_array_equal(greedy, [0.0, 1.0, 0.0])
+  boltz = behaviour_probs("sql", q[:, :, None], hp.replace(eta=hp.eta[:, None]),
+                          acting_etas(2, hp.eta, 0.1)[:, None])[:, 0]
+  np.testing.assert_allclose(boltz, ops.soft_policy(q[0], 10.0), rtol=1e-6)
+
+
+def test_warmups_no_buffer_can_hold_are_errors():
+  with pytest.raises(ValueError, match="exceeds buffer_size"):
+    DeepConfig(buffer_size=10, min_replay=1000)
+  with pytest.raises(ValueError, match="min_replay_negative"):
+    DeepConfig(buffer_size=100, min_replay=50, min_replay_negative=200)
+  assert DeepConfig(batch_size=32).warmup == (1000, 32)
+  with pytest.raises(ConfigError, match="learning.min_replay .* exceeds learning.buffer_size"):
+    load_config("umaze", ["learning.buffer_size=10"])
+  with pytest.raises(ConfigError, match="behaviour: must be one of"):
+    load_config("umaze", ["learning.behaviour='argmax'"])
+
+
+def test_untrained_modules_are_found():
+  updates = np.array([[10, 0], [10, 3], [0, 0]])
+  np.testing.assert_array_equal(untrained_modules("softdmp_sep", updates), [True, False, True])
+  np.testing.assert_array_equal(untrained_modules("sql", updates), [False, False, True])

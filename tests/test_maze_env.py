@@ -229,7 +229,12 @@ def test_scripted_path_reaches_goal(env, reset, step):
       reached = True
       break
   assert reached and float(state.reward) == 5.0
-  assert int(state.info["episode_metrics"]["episode_length"]) > 200
+  driven = int(state.info["episode_metrics"]["episode_length"])
+  assert driven > 200
+  # the shortest collision-free path is a lower bound of any driven one (turns not counted)
+  from softdmp_jax.envs.bench import task_horizon
+  bound = task_horizon("umaze")["steps"]
+  assert 200 < bound <= driven, (bound, driven)
   assert bool(state.info["episode_metrics"]["success"])
   # auto-reset: back at the start, counters zeroed
   assert int(state.metrics["episode_length"]) == 0 and int(state.metrics["collisions"]) == 0

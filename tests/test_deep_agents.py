@@ -245,6 +245,28 @@ def test_smoke_sweep_learning_state(smoke):
   assert (g["collisions"] <= g["length"]).all()
 
 
+def test_smoke_sweep_diagnostics(smoke):
+  """What each module did: every live module trained (sep's negative buffer included), the
+  states counted are the steps taken, only MaxPain agents act from pi+, a bump onset is a
+  contact step, and the summary carries the diagnostics and intervals."""
+  g = np.load(smoke / "agents.npz")
+  cfg = load_config("smoke_maze")
+  methods = np.repeat([r["method"] for r in cfg["run"]], cfg["learning"]["seeds"])
+  single = np.isin(methods, ["dqn", "sql"])
+  assert (g["updates"][:, 0] > 0).all() and (g["updates"][~single, 1] > 0).all()
+  assert (g["updates"][single, 1] == 0).all()
+  np.testing.assert_array_equal(g["value_n"].sum(1), g["steps"])
+  assert (g["acted_plus"][single] == 0).all() and (g["acted_plus"] <= g["steps"]).all()
+  assert (g["bumps"] <= g["collisions"]).all() and g["bumps"].sum() > 0
+  rows = list(csv.DictReader(open(smoke / "summary.csv")))
+  for r in rows:
+    assert int(r["untrained_seeds"]) == 0
+    lo, hi = (float(x) for x in r["step_length_ci95"].strip("[]").split(","))
+    assert lo <= float(r["step_length_mean"]) + 0.05 and float(r["step_length_mean"]) <= hi + 0.05
+    if r["method"] == "softdmp_sep":
+      assert 0 < float(r["routed_negative_frac"]) < 1
+
+
 def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
   """A sweep killed with SIGKILL after its first checkpoint, then resumed, ends with exactly
   the episodes, losses and buffer counts of the uninterrupted run (the `smoke` fixture)."""

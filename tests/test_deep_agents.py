@@ -380,7 +380,20 @@ def test_2_processes_killed_then_resumed_equal_1_process(tmp_path, smoke):
   assert not shards.exists()  # merged, then removed
   timing = json.loads((out / "manifest.json").read_text())["timing"]
   assert timing["processes"] == 2 and timing["agents"] == 14
-  assert (out / "summary.csv").read_text() == (smoke / "summary.csv").read_text()
+  _assert_same_summary(out / "summary.csv", smoke / "summary.csv")
+
+
+def _assert_same_summary(a, b):
+  """Two summary.csv files agree: every column exactly but the state values (v_*), which
+  come from the networks' Q and round like the losses (compared to rtol 1e-3)."""
+  ra, rb_ = list(csv.DictReader(open(a))), list(csv.DictReader(open(b)))
+  assert len(ra) == len(rb_) and list(ra[0]) == list(rb_[0])
+  for x, y in zip(ra, rb_):
+    for k in x:
+      if k.startswith("v_") and x[k]:
+        np.testing.assert_allclose(float(x[k]), float(y[k]), rtol=1e-3, err_msg=k)
+      else:
+        assert x[k] == y[k], (k, x[k], y[k])
 
 
 @pytest.mark.parametrize("shape,stride", [((32, 32), 2), ((7, 5), 2), ((6, 6), 1)])

@@ -18,3 +18,22 @@ def test_notebook_runs(path, monkeypatch):
   errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])
             if o.get("output_type") == "error"]
   assert not errors
+
+
+def test_readme_python_example_runs():
+  """The README's first Python example (top-level names only) runs as printed."""
+  readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+  block = readme.split("```python\n", 1)[1].split("```", 1)[0]
+  assert "import softdmp_jax as sd" in block and "from softdmp_jax." not in block
+  exec(compile(block, "README.md", "exec"), {})
+
+
+def test_top_level_api_and_quiet_import():
+  import subprocess
+  import sys
+
+  code = ("import softdmp_jax as sd; env = sd.make_env('umaze', image_size=None, "
+          "obs_keys=('lidar',)); print(sd.MazeOptions().n_beams, sd.grid_maze().num_states)")
+  out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+  assert out.stdout.split() == ["24", "76"]
+  assert "Failed to import" not in out.stdout + out.stderr

@@ -122,3 +122,27 @@ def test_malformed_grid_gives_one_clear_error(text, fragment):
 def test_unknown_grid_name():
   with pytest.raises(FileNotFoundError, match="gridworld_umaze_9x9"):
     mdps.grid_maze("no_such_maze")
+
+
+def test_next_state_is_derived_or_checked(grid):
+  """A cached next_state that disagrees with the transitions is an error, never a stale
+  gather (issue 16: random 30-state MDPs built by replace() gave QVI errors of 0.5 to 3.4)."""
+  rng = np.random.default_rng(0)
+  p = rng.dirichlet(np.ones(30), size=(30, 5)).astype(np.float32)
+  r = rng.normal(size=(30, 5, 30)).astype(np.float32)
+  chain30 = mdps.chain(30)
+  with pytest.raises(ValueError, match="next_state disagrees with transitions"):
+    chain30.replace(transitions=jnp.asarray(p[:, :3]))
+  random_mdp = mdps.TabularMDP.from_arrays(p, r, np.zeros(30, bool), 0)
+  assert random_mdp.next_state is None  # stochastic: the dense path
+  q_ref, _, _ = q_value_iteration_np(p, r, np.zeros(30, bool), 2.0, 0.9)
+  np.testing.assert_allclose(q_value_iteration(random_mdp, 2.0, 0.9).q, q_ref, atol=2e-4)
+  moved = np.asarray(grid.transitions).copy()
+  moved[3, 1] = 0.0
+  moved[3, 1, 5] = 1.0
+  rebuilt = mdps.TabularMDP.from_arrays(moved, grid.rewards, grid.absorbing, grid.start)
+  assert int(rebuilt.next_state[3, 1]) == 5  # deterministic: next_state derived
+  dense = grid.replace(transitions=jnp.asarray(moved), next_state=None)
+  np.testing.assert_allclose(q_value_iteration(rebuilt, 1.0, 0.9).q,
+                             q_value_iteration(dense, 1.0, 0.9).q, atol=1e-6)
+  jax.tree.map(lambda x: 0, grid)  # placeholder leaves (tree maps, in_axes) are not checked

@@ -11,7 +11,9 @@ episode goes on).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import os
 
 import flax.struct
@@ -19,7 +21,14 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+# MJX probes for its optional Warp backend at import and prints "Failed to import warp" when
+# it is absent (we use the JAX backend): a newcomer reads that as a broken install.
+with contextlib.redirect_stdout(io.StringIO()) as _probe:
+  from mujoco import mjx
+for _line in _probe.getvalue().splitlines():
+  if not _line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:")):
+    print(_line)
 
 from softdmp_jax.envs import sensors
 from softdmp_jax.envs.layout import (COLORS, GOAL_HEIGHT, GOAL_RADIUS, ROBOT, MazeLayout,

@@ -37,6 +37,9 @@ class TabularMDP:
     start: int32 scalar, the start state.
     next_state: [S, A] int32 when the dynamics are deterministic (then `transitions` is its
       one-hot), else None. QVI and the samplers use it to gather instead of a dense matmul.
+      It is derived state: `TabularMDP.from_arrays` derives it, and building an MDP whose
+      concrete `next_state` disagrees with its `transitions` (say `mdp.replace(transitions=P)`
+      on a grid) is an error, not a silently stale gather.
     name, layout, cells, action_names: static metadata for plots. `layout` is the grid as a
       tuple of strings, `cells[s]` the (row, col) of state s.
   """
@@ -51,6 +54,20 @@ class TabularMDP:
   cells: tuple = flax.struct.field(pytree_node=False, default=())
   action_names: tuple = flax.struct.field(pytree_node=False, default=())
 
+  def __post_init__(self):
+    _check_next_state(self.transitions, self.next_state)
+
+  @classmethod
+  def from_arrays(cls, transitions, rewards, absorbing, start, **meta) -> "TabularMDP":
+    """An MDP from its arrays, with `next_state` derived: set when every P(.|s, a) is one-hot
+    (deterministic dynamics), else None. meta: name, layout, cells, action_names."""
+    p = np.asarray(transitions)
+    one_hot = np.all((p == 0) | (p == 1)) and np.all(p.sum(-1) == 1)
+    next_state = jnp.asarray(p.argmax(-1), jnp.int32) if one_hot else None
+    return cls(transitions=jnp.asarray(transitions), rewards=jnp.asarray(rewards),
+               absorbing=jnp.asarray(absorbing), start=jnp.asarray(start, jnp.int32),
+               next_state=next_state, **meta)
+
   @property
   def num_states(self) -> int:
     return self.transitions.shape[-3]
@@ -62,6 +79,33 @@ class TabularMDP:
   def expected_reward(self) -> jax.Array:
     """r(s, a) = sum_s' P(s'|s, a) R(s, a, s'), [S, A]."""
     return jnp.sum(self.transitions * self.rewards, axis=-1)
+
+
+def _concrete(x) -> bool:
+  return isinstance(x, np.ndarray) or (isinstance(x, jax.Array)
+                                       and not isinstance(x, jax.core.Tracer))
+
+
+def _check_next_state(transitions, next_state):
+  """Raise if a concrete next_state is not the argmax of one-hot transitions. Traced or
+  placeholder leaves (inside jit or vmap, tree maps) are not checked: they come from an MDP
+  that was checked when it was built."""
+  if next_state is None or not (_concrete(transitions) and _concrete(next_state)):
+    return
+  p, ns = np.asarray(transitions), np.asarray(next_state)
+  if p.ndim < 3 or ns.shape != p.shape[:-1]:
+    raise ValueError(f"TabularMDP: next_state has shape {ns.shape}, transitions {p.shape}; "
+                     "next_state must be [..., S, A] for transitions [..., S, A, S]")
+  inside = (ns >= 0) & (ns < p.shape[-1])
+  hit = np.take_along_axis(p, np.clip(ns, 0, p.shape[-1] - 1)[..., None], -1)[..., 0]
+  bad = ~inside | (hit != 1)
+  if bad.any():
+    where = tuple(int(i) for i in np.argwhere(bad)[0])
+    raise ValueError(
+        f"TabularMDP: next_state disagrees with transitions at (state, action) {where[-2:]}: "
+        f"P(next_state | s, a) = {float(hit[where]) if inside[where] else 'out of range'}, "
+        "not 1. next_state is derived from transitions: after changing them, build the MDP "
+        "with TabularMDP.from_arrays(...) or pass next_state=None (general dynamics)")
 
 
 def _deterministic(next_state: np.ndarray, reward: np.ndarray, absorbing: np.ndarray,

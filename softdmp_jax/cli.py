@@ -1,6 +1,7 @@
 """The `softdmp` command: run sweeps, list them, benchmark.
 
   softdmp list
+  softdmp keys maze_learning   (every key a config may set: type, default, help)
   softdmp sweep sweeps/chain_eta.toml [--set qvi.gamma=0.95] [--out results]
   softdmp sweep umaze tmaze three_room   (the three maze grids as one batch of agents)
   softdmp redraw results/umaze [--smooth 20]   (a maze sweep's summary and figures, again)
@@ -27,6 +28,22 @@ def _cmd_list(args) -> int:
     except ConfigError as err:
       kind, desc = "invalid", str(err)
     print(f"{path.stem:24s} {kind:18s} {desc}")
+  return 0
+
+
+def _cmd_keys(args) -> int:
+  from softdmp_jax.config import RUN_SCHEMA, schemas
+
+  kinds = [args.kind] if args.kind else sorted(schemas())
+  for kind in kinds:
+    sections = dict(schemas()[kind])
+    if kind != "qvi":
+      sections["[run]"] = RUN_SCHEMA  # printed as [[run]]
+    for section, keys in sections.items():
+      print(f"{kind}: [{section}]")
+      for name, key in keys.items():
+        default = "-" if key.default is None else repr(key.default)
+        print(f"  {name:22s} {key.kind:6s} {default:28s} {key.doc}")
   return 0
 
 
@@ -154,6 +171,11 @@ def build_parser() -> argparse.ArgumentParser:
 
   sp = sub.add_parser("list", help="list the shipped sweep configs")
   sp.set_defaults(fn=_cmd_list)
+
+  sp = sub.add_parser("keys", help="every key a sweep config may set, with its default")
+  sp.add_argument("kind", nargs="?", choices=["qvi", "tabular_learning", "maze_learning"],
+                  help="one experiment kind (default: all)")
+  sp.set_defaults(fn=_cmd_keys)
 
   sp = sub.add_parser("sweep", help="run a sweep config (several maze sweeps: as one program)")
   sp.add_argument("config", nargs="+",

@@ -1,17 +1,26 @@
 """Sweep configurations: TOML files in sweeps/, checked completely before anything compiles.
 
-A config is a TOML table of sections. `SCHEMAS[kind]` lists, for each section, every key it
-may hold with its type, default and check; anything else is an error naming the key. Values
+A config is a TOML table of sections. `schemas()[kind]` lists, for each section, every key it
+may hold with its type, default and check; anything else is an error naming the key. The
+keys of the settings the code runs on (`[env]`: MazeOptions; the maze `[learning]`:
+DeepConfig; the tabular `[learning]`: TabularConfig) are derived from those dataclasses'
+fields, and the hyperparameter defaults from the functions that take them, so each default
+and each check exists once (softdmp_jax.options). Values
 can be overridden with `section.key=value` strings (parsed as TOML values).
 """
 from __future__ import annotations
 
 import copy
+import functools
+import inspect
 import math
 import pathlib
 import tomllib
 from dataclasses import dataclass
 from typing import Any, Callable
+
+from softdmp_jax.options import (OptionError, gamma, kind_of, nonneg, one_of, positive, prob,
+                                 settable)
 
 SWEEP_DIR = pathlib.Path(__file__).resolve().parents[1] / "sweeps"
 
@@ -22,148 +31,161 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Key:
-  kind: str  # "float", "int", "str", "bool", "eta" (float, +-inf allowed, NaN not), "etas"
+  kind: str  # "float", "int", "str", "bool", "eta" (float, +-inf allowed, NaN not), "etas",
+  # "ints", "floats" (non-empty lists)
   default: Any = None
   check: Callable[[Any], str | None] | None = None
   doc: str = ""
 
 
-def _gamma(x):
-  return None if 0.0 <= x < 1.0 else "gamma must lie in [0, 1)"
+def _from_fields(cls) -> dict[str, Key]:
+  """The TOML keys of a settings dataclass: each settable field with its default, check and
+  help (softdmp_jax.options)."""
+  return {f.name: Key(kind_of(f), list(f.default) if isinstance(f.default, tuple) else
+                      f.default, f.metadata["check"], f.metadata["help"])
+          for f in settable(cls)}
 
 
-def _positive(x):
-  return None if x > 0 else "must be > 0"
+def _defaults(fn) -> dict[str, Any]:
+  """A function's keyword defaults: a config's default is the Python API's."""
+  return {k: p.default for k, p in inspect.signature(fn).parameters.items()
+          if p.default is not inspect.Parameter.empty}
 
 
-def _prob(x):
-  return None if 0.0 <= x <= 1.0 else "must lie in [0, 1]"
+def _experiment(kind: str) -> dict[str, Key]:
+  return {"kind": Key("str", kind, one_of(kind)),
+          "name": Key("str", None, None, "results go to results/NAME/"),
+          "description": Key("str", "")}
 
 
-def _one_of(*choices):
-  return lambda x: None if x in choices else f"must be one of {list(choices)}"
+def _sweep_keys(seeds: int, smooth: int) -> dict[str, Key]:
+  """The [learning] keys that belong to a sweep, not to the learner."""
+  return {"seeds": Key("int", seeds, positive, "independent agents per configuration"),
+          "seed": Key("int", 0, None, "base PRNG seed"),
+          "smooth": Key("int", smooth, positive, "moving-average window of the plots")}
 
 
-_MDP = {
-    "kind": Key("str", "grid", _one_of("grid", "chain"), "grid (ASCII maze) or chain"),
-    "maze": Key("str", "gridworld_umaze_9x9", None, "grid file: a path or a name in mazes/"),
-    "bump_reward": Key("float", -0.1, None, "grid: reward of a bump"),
-    "goal_reward": Key("float", 0.0, None, "grid: reward for entering the goal"),
-    "n_states": Key("int", 21, lambda x: None if x >= 2 else "must be >= 2", "chain length"),
-    "edge_reward": Key("float", -0.1, None, "chain: reward of any step from an edge state"),
-}
+@functools.cache
+def schemas() -> dict[str, dict[str, dict[str, Key]]]:
+  """For each experiment kind, each section's keys. The settings the code runs on are read
+  off their dataclasses and signatures, so that a default or a check is written once."""
+  from softdmp_jax.deep.agent import DeepConfig, hparams_for
+  from softdmp_jax.envs.maze_env import MazeOptions, make_env
+  from softdmp_jax.policies import BEHAVIOURS, HParams
+  from softdmp_jax.tabular.learning import TabularConfig
+  from softdmp_jax.tabular.mdp import chain, grid_maze
+  from softdmp_jax.tabular.qvi import q_value_iteration
 
-SCHEMAS: dict[str, dict[str, dict[str, Key]]] = {
-    "qvi": {
-        "experiment": {
-            "kind": Key("str", "qvi", _one_of("qvi")),
-            "name": Key("str", None, None, "results go to results/NAME/"),
-            "description": Key("str", ""),
-        },
-        "mdp": _MDP,
-        "qvi": {
-            "eta": Key("etas", None, None, "entropy parameters, a list ([-inf, +inf] allowed)"),
-            "gamma": Key("float", 0.9, _gamma),
-            "tol": Key("float", 1e-6, _positive, "sup-norm tolerance"),
-            "max_iters": Key("int", 10_000, _positive),
-        },
-    },
-    "tabular_learning": {
-        "experiment": {
-            "kind": Key("str", "tabular_learning", _one_of("tabular_learning")),
-            "name": Key("str", None),
-            "description": Key("str", ""),
-        },
-        "mdp": _MDP,
-        "learning": {
-            "seeds": Key("int", 8, _positive, "independent runs per configuration"),
-            "seed": Key("int", 0, None, "base PRNG seed"),
-            "n_steps": Key("int", 30_000, _positive, "agent steps per run"),
-            "chunk_steps": Key("int", 1_000, _positive, "steps per compiled chunk"),
-            "max_episode_steps": Key("int", 200, _positive, "truncation length"),
-            "max_episodes": Key("int", 2_000, _positive, "episodes recorded per run"),
-            "alpha": Key("float", 0.1, _positive, "learning rate (both modules)"),
-            "gamma": Key("float", 0.9, _gamma, "discount (both modules)"),
-            "epsilon": Key("float", 0.1, _prob, "epsilon-uniform exploration"),
-            "smooth": Key("int", 20, _positive, "moving-average window of the plots"),
-        },
-    },
-}
+  grid, chn, qvi = _defaults(grid_maze), _defaults(chain), _defaults(q_value_iteration)
+  mdp = {
+      "kind": Key("str", "grid", one_of("grid", "chain"), "grid (ASCII maze) or chain"),
+      "maze": Key("str", grid["path_or_text"], None, "grid file: a path or a name in mazes/"),
+      "bump_reward": Key("float", grid["bump_reward"], None, "grid: reward of a bump"),
+      "goal_reward": Key("float", grid["goal_reward"], None, "grid: reward for entering the goal"),
+      "n_states": Key("int", chn["n_states"], lambda x: None if x >= 2 else "must be >= 2",
+                      "chain length"),
+      "edge_reward": Key("float", chn["edge_reward"], None,
+                         "chain: reward of any step from an edge state"),
+  }
+  sql = _defaults(HParams.sql)
+  deep = _defaults(hparams_for)
+  h, w = MazeOptions().image_size
+  env = {"maze": Key("str", _defaults(make_env)["maze"], None,
+                     "a name in mazes/ or a layout file"),
+         "image_height": Key("int", h, nonneg, "camera rows; 0 for no camera"),
+         "image_width": Key("int", w, nonneg, "camera columns; 0 for no camera"),
+         **_from_fields(MazeOptions)}
+  return {
+      "qvi": {
+          "experiment": _experiment("qvi"),
+          "mdp": mdp,
+          "qvi": {
+              "eta": Key("etas", None, None, "entropy parameters, a list ([-inf, +inf] allowed)"),
+              "gamma": Key("float", sql["gamma"], gamma),
+              "tol": Key("float", qvi["tol"], positive, "sup-norm tolerance"),
+              "max_iters": Key("int", qvi["max_iters"], positive),
+          },
+      },
+      "tabular_learning": {
+          "experiment": _experiment("tabular_learning"),
+          "mdp": mdp,
+          "learning": {
+              **_sweep_keys(seeds=8, smooth=20),
+              **_from_fields(TabularConfig),
+              "alpha": Key("float", sql["alpha"], positive, "learning rate (both modules)"),
+              "gamma": Key("float", sql["gamma"], gamma, "discount (both modules)"),
+              "epsilon": Key("float", sql["epsilon"], prob, "epsilon-uniform exploration"),
+          },
+      },
+      "maze_learning": {
+          "experiment": _experiment("maze_learning"),
+          "env": env,
+          "learning": {
+              **_sweep_keys(seeds=5, smooth=10),
+              "checkpoint_every": Key("int", 10, nonneg, "chunks between checkpoints (0: none)"),
+              **_from_fields(DeepConfig),
+              # per-agent hyperparameters (traced leaves; a [[run]] may override some)
+              "alpha": Key("float", deep["alpha"], positive, "learning rate of SQL/DQN and Q+"),
+              "alpha_minus": Key("float", deep["alpha_minus"], positive, "learning rate of Q-"),
+              "gamma": Key("float", deep["gamma"], gamma, "discount of SQL/DQN"),
+              "gamma_plus": Key("float", deep["gamma_plus"], gamma, "discount of Q+"),
+              "gamma_minus": Key("float", deep["gamma_minus"], gamma, "discount of Q-"),
+              "epsilon": Key("float", deep["epsilon"], prob, "final exploration probability"),
+              "behaviour": Key("str", deep["behaviour"], one_of(*BEHAVIOURS),
+                               "acting reading: soft (the backup's etas), greedy (argmax + "
+                               "epsilon), boltzmann (tau0 / (1 + episode tau_k))"),
+              "tau0": Key("float", deep["tau0"], positive, "boltzmann: initial temperature"),
+              "tau_k": Key("float", deep["tau_k"], nonneg,
+                           "boltzmann: temperature decay per episode"),
+          },
+      },
+  }
 
-_NONNEG = lambda x: None if x >= 0 else "must be >= 0"  # noqa: E731
 
-SCHEMAS["maze_learning"] = {
-    "experiment": {
-        "kind": Key("str", "maze_learning", _one_of("maze_learning")),
-        "name": Key("str", None),
-        "description": Key("str", ""),
-    },
-    "env": {
-        "maze": Key("str", "umaze", None, "a name in mazes/ or a layout file"),
-        "n_beams": Key("int", 24, lambda x: None if 1 <= x <= 360 else "must lie in [1, 360]"),
-        "image_height": Key("int", 32, _NONNEG, "camera rows; 0 for no camera"),
-        "image_width": Key("int", 32, _NONNEG, "camera columns; 0 for no camera"),
-        "lidar_noise": Key("float", 0.0, _NONNEG, "Gaussian sigma (m)"),
-        "max_episode_steps": Key("int", 1000, _positive, "truncation (control steps)"),
-        "start_noise_xy": Key("float", 0.2, _NONNEG, "half-width (m) of the start box"),
-        "start_noise_heading": Key("float", 0.3, _NONNEG, "heading noise (rad)"),
-        # the task's physics and timing (envs.maze_env.MazeOptions; its defaults are the
-        # paper's robot and the solver settings chosen in docs/envs.md)
-        "linear_velocity": Key("float", 0.15, _positive, "forward speed of every action (m/s)"),
-        "control_period": Key("float", 0.2, _positive, "seconds per action"),
-        "goal_reach": Key("float", 0.35, _positive, "centre distance (m) that reaches the goal"),
-        "iterations": Key("int", 8, _positive, "the physics solver's Newton iteration cap"),
-        "ls_iterations": Key("int", 20, _positive, "the physics solver's line-search cap"),
-        "tolerance": Key("float", 1e-6, _positive, "the physics solver's tolerance"),
-        "max_contacts": Key("int", 4, _NONNEG, "chassis-wall contacts the solver sees (0: all)"),
-    },
-    "learning": {
-        "seeds": Key("int", 5, _positive, "independent agents per configuration"),
-        "seed": Key("int", 0, None, "base PRNG seed"),
-        "n_steps": Key("int", 100_000, _positive, "control steps per agent"),
-        "chunk_steps": Key("int", 1_000, _positive, "steps per compiled chunk (progress unit)"),
-        "buffer_size": Key("int", 10_000, _positive, "capacity of each replay buffer"),
-        "batch_size": Key("int", 32, _positive, "minibatch per module and update"),
-        "min_replay": Key("int", 1_000, _positive, "a module learns once its buffer holds this"),
-        "min_replay_negative": Key("int", 0, _NONNEG, "the same for softDMP-sep's negative "
-                                   "buffer (0: batch_size, one minibatch)"),
-        "behaviour": Key("str", "soft", _one_of("soft", "greedy", "boltzmann"),
-                         "acting reading: soft (the backup's etas), greedy (argmax + epsilon), "
-                         "boltzmann (tau0 / (1 + episode tau_k))"),
-        "tau0": Key("float", 1.0, _positive, "boltzmann: initial temperature"),
-        "tau_k": Key("float", 0.1, _NONNEG, "boltzmann: temperature decay per episode"),
-        "train_every": Key("int", 1, _positive, "control steps per update"),
-        "target_every": Key("int", 3_000, _positive, "control steps between target copies"),
-        "explore_steps": Key("int", 20_000, _positive, "linear epsilon decay from 1"),
-        "epsilon": Key("float", 0.05, _prob, "final exploration probability"),
-        "optimizer": Key("str", "sgd", _one_of("sgd", "adam", "rmsprop")),
-        "max_grad_norm": Key("float", 10.0, _positive),
-        "huber_delta": Key("float", 1.0, _positive),
-        "max_episodes": Key("int", 1_000, _positive, "episodes recorded per agent"),
-        "hidden": Key("int", 256, _positive, "width of the fused dense layer"),
-        "alpha": Key("float", 0.025, _positive, "learning rate of SQL/DQN and of Q+"),
-        "alpha_minus": Key("float", 0.001, _positive, "learning rate of Q-"),
-        "gamma": Key("float", 0.9, _gamma, "discount of SQL/DQN"),
-        "gamma_plus": Key("float", 0.99, _gamma, "discount of Q+"),
-        "gamma_minus": Key("float", 0.9, _gamma, "discount of Q-"),
-        "smooth": Key("int", 10, _positive, "moving-average window of the plots"),
-        "checkpoint_every": Key("int", 10, _NONNEG, "chunks between checkpoints (0: none)"),
-    },
-}
+def maze_options(env: dict) -> dict:
+  """The MazeOptions keywords of a resolved [env] section (all but the maze), with the
+  transition's final observation on, as the deep learner needs."""
+  from softdmp_jax.envs.maze_env import MazeOptions
+
+  camera = env["image_height"] > 0
+  return {**_fields_of(MazeOptions, env),
+          "image_size": (env["image_height"], env["image_width"]) if camera else None,
+          "obs_keys": ("lidar", "image") if camera else ("lidar",), "final_obs": True}
+
+
+def _fields_of(cls, section: dict) -> dict:
+  """A resolved section's values of the settable fields of `cls` (lists as tuples)."""
+  return {f.name: tuple(section[f.name]) if isinstance(section[f.name], list) else
+          section[f.name] for f in settable(cls)}
+
+
+def deep_config(learning: dict):
+  """The DeepConfig of a resolved maze-learning [learning] section."""
+  from softdmp_jax.deep.agent import DeepConfig
+
+  return DeepConfig(**_fields_of(DeepConfig, learning))
+
+
+def tabular_config(learning: dict, method: str = "sql"):
+  """The TabularConfig of a resolved tabular [learning] section, for one method."""
+  from softdmp_jax.tabular.learning import TabularConfig
+
+  return TabularConfig(method=method, **_fields_of(TabularConfig, learning))
+
 
 # Each [[run]] of a learning config: one labelled configuration. dqn and dmp are sql and
 # softdmp_one with their etas fixed at +inf and (+inf, -inf).
 RUN_SCHEMA = {
     "label": Key("str", None),
-    "method": Key("str", "sql", _one_of("dqn", "sql", "dmp", "softdmp_one", "softdmp_sep")),
+    "method": Key("str", "sql", one_of("dqn", "sql", "dmp", "softdmp_one", "softdmp_sep")),
     "eta": Key("eta", None, None, "sql: the eta"),
     "eta_plus": Key("eta", None, None, "MaxPain: eta+ (>= 0)"),
     "eta_minus": Key("eta", None, None, "MaxPain: eta- (<= 0)"),
-    "alpha": Key("float", None, _positive, "overrides learning.alpha (MaxPain: alpha+)"),
-    "alpha_minus": Key("float", None, _positive, "MaxPain: overrides alpha-"),
-    "gamma": Key("float", None, _gamma, "overrides the discount (MaxPain: gamma+)"),
-    "gamma_minus": Key("float", None, _gamma, "MaxPain: overrides gamma-"),
-    "behaviour": Key("str", None, _one_of("soft", "greedy", "boltzmann"),
+    "alpha": Key("float", None, positive, "overrides learning.alpha (MaxPain: alpha+)"),
+    "alpha_minus": Key("float", None, positive, "MaxPain: overrides alpha-"),
+    "gamma": Key("float", None, gamma, "overrides the discount (MaxPain: gamma+)"),
+    "gamma_minus": Key("float", None, gamma, "MaxPain: overrides gamma-"),
+    "behaviour": Key("str", None, one_of("soft", "greedy", "boltzmann"),
                      "overrides learning.behaviour"),
 }
 
@@ -180,10 +202,11 @@ def _coerce(where: str, spec: Key, value):
       fail("NaN is not allowed" + (" as an eta" if spec.kind == "eta" else ""))
     if spec.kind == "float" and math.isinf(value):
       fail("must be finite")
-  elif spec.kind == "etas":
+  elif spec.kind in ("etas", "ints", "floats"):
     if not isinstance(value, list) or not value:
-      fail("expected a non-empty list of numbers")
-    value = [_coerce(f"{where}[{i}]", Key("eta"), v) for i, v in enumerate(value)]
+      fail("expected a non-empty list of " + ("integers" if spec.kind == "ints" else "numbers"))
+    element = Key({"etas": "eta", "ints": "int", "floats": "float"}[spec.kind])
+    value = [_coerce(f"{where}[{i}]", element, v) for i, v in enumerate(value)]
   elif spec.kind == "int":
     if isinstance(value, bool) or not isinstance(value, int):
       fail("expected an integer")
@@ -250,9 +273,10 @@ def load_config(path: str | pathlib.Path, overrides: list[str] = ()) -> dict:
 def validate(raw: dict, where: str = "config") -> dict:
   """Validate a raw config dict (see load_config)."""
   kind = raw.get("experiment", {}).get("kind")
-  if kind not in SCHEMAS:
-    raise ConfigError(f"{where}: experiment.kind must be one of {sorted(SCHEMAS)} (got {kind!r})")
-  schema = SCHEMAS[kind]
+  if kind not in schemas():
+    raise ConfigError(f"{where}: experiment.kind must be one of {sorted(schemas())} "
+                      f"(got {kind!r})")
+  schema = schemas()[kind]
   learns = kind in ("tabular_learning", "maze_learning")
   sections = set(schema) | ({"run"} if learns else set())
   unknown = sorted(set(raw) - sections)
@@ -277,15 +301,24 @@ def validate(raw: dict, where: str = "config") -> dict:
   if learns:
     out["run"] = _check_runs(where, raw.get("run"))
     learning = out["learning"]
-    if kind == "maze_learning":
-      for key in ("min_replay", "min_replay_negative", "batch_size"):
-        if learning[key] > learning["buffer_size"]:
-          raise ConfigError(f"{where}: learning.{key} ({learning[key]}) exceeds "
-                            f"learning.buffer_size ({learning['buffer_size']}): a buffer can "
-                            "never hold that many, so its module would never learn")
-    if learning["n_steps"] % learning["chunk_steps"]:
+    # (the maze learner's DeepConfig has this rule; TabularConfig runs a last partial chunk)
+    if kind == "tabular_learning" and learning["n_steps"] % learning["chunk_steps"]:
       raise ConfigError(f"{where}: learning.n_steps ({learning['n_steps']}) must be a multiple "
                         f"of learning.chunk_steps ({learning['chunk_steps']})")
+  # the settings' own cross-field rules, run by building them
+  try:
+    if kind == "maze_learning":
+      from softdmp_jax.envs.maze_env import MazeOptions
+
+      section = "env"
+      MazeOptions(**maze_options(out["env"]))
+      section = "learning"
+      deep_config(out["learning"])
+    elif kind == "tabular_learning":
+      section = "learning"
+      tabular_config(out["learning"])
+  except OptionError as err:
+    raise ConfigError(f"{where}: {err.render(section + '.')}") from None
   return out
 
 

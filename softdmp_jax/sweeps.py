@@ -14,7 +14,8 @@ from tqdm.auto import tqdm
 
 from softdmp_jax import plots, results
 from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
-from softdmp_jax.tabular.learning import TabularConfig, TabularHParams, make_train
+from softdmp_jax.config import tabular_config
+from softdmp_jax.tabular.learning import TabularHParams, make_train
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze
 from softdmp_jax.tabular.qvi import q_value_iteration
 
@@ -186,10 +187,7 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
   steps_done, t_learn = 0, 0.0
   for method, members in groups.items():
     runs = [r for _, r in members]
-    tcfg = TabularConfig(method=method, n_steps=learning["n_steps"],
-                         chunk_steps=learning["chunk_steps"],
-                         max_episode_steps=learning["max_episode_steps"],
-                         max_episodes=learning["max_episodes"])
+    tcfg = tabular_config(learning, method)
     trainer = make_train(mdp, tcfg)
     hp = _hparams(method, runs, seeds, learning)
     keys = jnp.tile(seed_keys, len(runs))

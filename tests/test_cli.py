@@ -189,3 +189,36 @@ def test_redraw_rebuilds_a_committed_sweep_from_its_files(tmp_path, capsys):
   (done / "config.json").write_text(json.dumps(cfg))
   assert cli.main(["redraw", str(done)]) == 2
   assert "config.json or agents.npz lacks 'max_episodes'" in capsys.readouterr().err
+
+
+def test_config_keys_come_from_the_settings_dataclasses(capsys):
+  """Every settable field of MazeOptions / DeepConfig / TabularConfig is a TOML key with the
+  dataclass's default, and a config's values build the same dataclass (issue 16)."""
+  import dataclasses
+
+  from softdmp_jax.config import deep_config, schemas
+  from softdmp_jax.deep.agent import DeepConfig
+  from softdmp_jax.envs.maze_env import MazeOptions
+  from softdmp_jax.options import settable
+  from softdmp_jax.tabular.learning import TabularConfig
+
+  maze = schemas()["maze_learning"]
+  for cls, keys in ((MazeOptions, maze["env"]), (DeepConfig, maze["learning"]),
+                    (TabularConfig, schemas()["tabular_learning"]["learning"])):
+    for f in settable(cls):
+      default = list(f.default) if isinstance(f.default, tuple) else f.default
+      assert keys[f.name].default == default, (cls.__name__, f.name)
+  assert {"conv", "conv_features", "timestep", "hfov"} <= set(maze["env"]) | set(maze["learning"])
+  cfg = load_config("umaze", ["learning.conv='lax'", "learning.conv_features=[8, 4]"])
+  dc = deep_config(cfg["learning"])
+  assert dc.conv == "lax" and dc.conv_features == (8, 4) and dc.n_steps == 15_000
+  assert dataclasses.replace(dc, conv="auto", conv_features=(16, 16)) == deep_config(
+      load_config("umaze")["learning"])
+  with pytest.raises(ConfigError, match=r"env.control_period \(0.2\) must be a multiple of "
+                     r"env.timestep"):
+    load_config("umaze", ["env.timestep=0.03"])
+  with pytest.raises(ConfigError, match="learning.conv_features: every element"):
+    load_config("umaze", ["learning.conv_features=[8, 0]"])
+  assert cli.main(["keys", "maze_learning"]) == 0
+  out = capsys.readouterr().out
+  assert "conv_features" in out and "goal_reach" in out and "[[run]]" in out

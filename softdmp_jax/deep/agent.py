@@ -49,7 +49,9 @@ import optax
 
 from softdmp_jax import operators as ops
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.networks import FusionQNet, resolve_conv
+from softdmp_jax.deep.networks import CONVS, FusionQNet, resolve_conv
+from softdmp_jax.options import (check_fields, each, nonneg_int, one_of, option, positive,
+                                 positive_int, require)
 from softdmp_jax.policies import (BEHAVIOURS, HParams, acting_etas, acts_from_plus,
                                   behaviour_probs, module_update_mask, sample_action)
 
@@ -86,64 +88,50 @@ class DeepHParams:
 class DeepConfig:
   """Static settings of one compiled program (documented in docs/reproduction.md).
 
-  n_steps: control steps per agent, run in
-  chunks of chunk_steps (one compiled chunk; the host loops and shows progress).
-  buffer_size: capacity of each replay buffer; batch_size: minibatch per module and update;
-  min_replay: a module learns once its buffer holds this many; min_replay_negative: the same
-  for softDMP-sep's negative buffer (None: batch_size, one minibatch); train_every: env steps per
-  update; target_every: env steps between hard target copies. explore_steps: length of the
-  linear epsilon decay. optimizer: the update direction ("sgd", "adam" or "rmsprop") after
-  clipping the gradient to max_grad_norm; the step is the agent's alpha times it. huber_delta:
-  the Huber loss's threshold. max_episodes: episodes recorded per agent (later ones are
-  counted, not stored). conv_features, hidden: network sizes. conv: how the network's
-  convolutions are computed: "patches" (batched matmuls, fast under the grid's vmap on a
-  GPU), "lax" (`lax.conv`) or "auto" (patches on GPUs, lax elsewhere:
-  networks.resolve_conv); the same function each way, rounded differently.
+  Each field carries its check and help (softdmp_jax.options); the sweep configs'
+  [learning] section takes every one of them. The run is n_steps control steps per agent in
+  chunks of chunk_steps (one compiled chunk; the host loops and shows progress). The update
+  direction is the optimizer's after clipping the gradient to max_grad_norm; the step is
+  the agent's alpha times it. conv: "patches" (batched matmuls, fast under the grid's vmap on
+  a GPU), "lax" (`lax.conv`) or "auto" (patches on GPUs, lax elsewhere:
+  networks.resolve_conv), the same function each way, rounded differently.
   """
 
-  n_steps: int = 100_000
-  chunk_steps: int = 1_000
-  buffer_size: int = 10_000
-  batch_size: int = 32
-  min_replay: int = 1_000
-  min_replay_negative: int | None = None
-  train_every: int = 1
-  target_every: int = 3_000
-  explore_steps: int = 20_000
-  optimizer: str = "sgd"
-  max_grad_norm: float = 10.0
-  huber_delta: float = 1.0
-  max_episodes: int = 1_000
-  conv_features: tuple = (16, 16)
-  hidden: int = 256
-  conv: str = "auto"
+  n_steps: int = option(100_000, "control steps per agent", positive_int)
+  chunk_steps: int = option(1_000, "steps per compiled chunk (progress unit)", positive_int)
+  buffer_size: int = option(10_000, "capacity of each replay buffer", positive_int)
+  batch_size: int = option(32, "minibatch per module and update", positive_int)
+  min_replay: int = option(1_000, "a module learns once its buffer holds this", positive_int)
+  min_replay_negative: int = option(0, "the same for softDMP-sep's negative buffer (0: "
+                                    "batch_size, one minibatch)", nonneg_int)
+  train_every: int = option(1, "control steps per update", positive_int)
+  target_every: int = option(3_000, "control steps between target copies", positive_int)
+  explore_steps: int = option(20_000, "linear epsilon decay from 1", positive_int)
+  optimizer: str = option("sgd", "update direction", one_of(*OPTIMIZERS))
+  max_grad_norm: float = option(10.0, "gradient clipping norm", positive)
+  huber_delta: float = option(1.0, "the Huber loss's threshold", positive)
+  max_episodes: int = option(1_000, "episodes recorded per agent (later ones are counted)",
+                             positive_int)
+  conv_features: tuple = option((16, 16), "channels of the camera's convolutions",
+                                each(positive_int), kind="ints")
+  hidden: int = option(256, "width of the fused dense layer", positive_int)
+  conv: str = option("auto", "convolution implementation: auto, patches or lax",
+                     one_of(*CONVS))
 
   def __post_init__(self):
-    resolve_conv(self.conv)  # checks the name
-    if self.optimizer not in OPTIMIZERS:
-      raise ValueError(f"unknown optimizer {self.optimizer!r}; choose one of {OPTIMIZERS}")
-    for name in ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
-                 "train_every", "target_every", "explore_steps", "max_episodes", "hidden"):
-      value = getattr(self, name)
-      if not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    neg = self.min_replay_negative
-    if neg is not None and (not isinstance(neg, int) or neg < 1):
-      raise ValueError(f"min_replay_negative must be a positive integer or None, got {neg!r}")
+    check_fields(self)
     for name, warm in (("min_replay", self.min_replay),
                        ("min_replay_negative", self.warmup[1]), ("batch_size", self.batch_size)):
-      if warm > self.buffer_size:
-        raise ValueError(f"{name} ({warm}) exceeds buffer_size ({self.buffer_size}): a buffer "
-                         "can never hold that many, so its module would never learn")
-    if self.n_steps % self.chunk_steps:
-      raise ValueError(f"n_steps ({self.n_steps}) must be a multiple of chunk_steps "
-                       f"({self.chunk_steps})")
+      require(warm <= self.buffer_size, (name, "buffer_size"),
+              f"{name} ({warm}) exceeds buffer_size ({self.buffer_size}): a buffer can never "
+              "hold that many, so its module would never learn")
+    require(self.n_steps % self.chunk_steps == 0, ("n_steps", "chunk_steps"),
+            f"n_steps ({self.n_steps}) must be a multiple of chunk_steps ({self.chunk_steps})")
 
   @property
   def warmup(self) -> tuple[int, int]:
     """Transitions each buffer needs before its module learns: (shared or positive, negative)."""
-    neg = self.batch_size if self.min_replay_negative is None else self.min_replay_negative
-    return self.min_replay, neg
+    return self.min_replay, self.min_replay_negative or self.batch_size
 
   @property
   def num_chunks(self) -> int:

@@ -28,11 +28,13 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from softdmp_jax import distributed, plots, results
+from softdmp_jax.config import deep_config, maze_options
 from softdmp_jax.checkpoint import SweepCheckpoints
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
 from softdmp_jax.envs.layout import load_layout
 from softdmp_jax.envs.maze_env import make_env
+from softdmp_jax.options import settable
 from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
 
 # Methods in the order of the paper's legends; the first three carry an eta grid.
@@ -42,34 +44,12 @@ METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
 def build_env(env_cfg: dict, mazes=None):
   """The env of a config's [env] section, with the transition's final observation on;
   `mazes` (a list of names) makes one env of several mazes instead of [env].maze."""
-  h, w = env_cfg["image_height"], env_cfg["image_width"]
-  camera = h > 0
-  return make_env(env_cfg["maze"] if mazes is None else mazes, n_beams=env_cfg["n_beams"],
-                  image_size=(h, w) if camera else None,
-                  obs_keys=("lidar", "image") if camera else ("lidar",),
-                  lidar_noise=env_cfg["lidar_noise"],
-                  max_episode_steps=env_cfg["max_episode_steps"],
-                  start_noise_xy=env_cfg["start_noise_xy"],
-                  start_noise_heading=env_cfg["start_noise_heading"],
-                  **{k: env_cfg[k] for k in ENV_TASK_KEYS}, final_obs=True)
+  return make_env(env_cfg["maze"] if mazes is None else mazes, **maze_options(env_cfg))
 
 
-# [env] keys passed to make_env under their own names
-ENV_TASK_KEYS = ("linear_velocity", "control_period", "goal_reach", "iterations",
-                 "ls_iterations", "tolerance", "max_contacts")
-
-
-# The [learning] keys that shape the compiled program (DeepConfig), as opposed to the
+# The [learning] keys that shape the compiled program (DeepConfig's fields), as opposed to the
 # per-agent hyperparameters (alpha, gamma, epsilon), which are traced leaves.
-PROGRAM_KEYS = ("n_steps", "chunk_steps", "buffer_size", "batch_size", "min_replay",
-                "min_replay_negative", "train_every", "target_every", "explore_steps", "optimizer", "max_grad_norm",
-                "huber_delta", "max_episodes", "hidden")
-
-
-def deep_config(learning: dict) -> DeepConfig:
-  cfg = {k: learning[k] for k in PROGRAM_KEYS}
-  cfg["min_replay_negative"] = cfg["min_replay_negative"] or None  # TOML's 0: one minibatch
-  return DeepConfig(**cfg)
+PROGRAM_KEYS = tuple(f.name for f in settable(DeepConfig))
 
 
 def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) -> DeepHParams:

@@ -166,9 +166,10 @@ def merge_walls(grid, cell: float, wall: float) -> np.ndarray:
   return np.asarray(boxes, np.float64).reshape(-1, 4)
 
 
-def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 20,
-               n_walls: int | None = None, model_name: str | None = None, *,
-               iterations: int = 100, tolerance: float = 1e-8, max_contacts: int = 0) -> str:
+def scene_mjcf(layout: MazeLayout, timestep: float | None = None,
+               ls_iterations: int | None = None, n_walls: int | None = None,
+               model_name: str | None = None, *, iterations: int | None = None,
+               tolerance: float | None = None, max_contacts: int = 0) -> str:
   """MJCF of the maze (floor, merged walls, red goal post) and the robot.
 
   The robot is a planar base (slide x, slide y, hinge yaw) driven by velocity actuators; its
@@ -176,7 +177,9 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 
   the goal post do not collide, so the base glides and the goal can be reached), with low
   sliding friction against them (WALL_FRICTION).
 
-  ls_iterations caps the constraint solver's line search (MuJoCo's default is 50). In float32
+  timestep, iterations, ls_iterations, tolerance: the physics step and solver; None leaves
+  MuJoCo's own default. The project's values live in `maze_env.MazeOptions`, which passes
+  them all. ls_iterations caps the constraint solver's line search (MuJoCo's default is 50). In float32
   MJX the line search can run to the cap without meeting its tolerance, and under `vmap`
   every robot waits for the slowest. At 20, MJX's trajectories equal those at 50 to float32
   rounding (3e-6 over 320 wall-pressing steps; tests/test_maze_env.py); at 10 they drift to
@@ -215,9 +218,12 @@ def scene_mjcf(layout: MazeLayout, timestep: float = 0.02, ls_iterations: int = 
   camx, camy, camz = r["camera_pos"]
   custom = (f'\n  <custom><numeric name="max_contact_points" data="{max_contacts}"/></custom>'
             if max_contacts > 0 else "")
+  solver = "".join(f' {k}="{v:g}"' for k, v in (
+      ("timestep", timestep), ("iterations", iterations), ("ls_iterations", ls_iterations),
+      ("tolerance", tolerance)) if v is not None)
   return f"""<mujoco model="{model_name or 'turtlebot3_' + layout.name}">
   <compiler angle="radian"/>
-  <option timestep="{timestep}" integrator="implicitfast" iterations="{iterations}" ls_iterations="{ls_iterations}" tolerance="{tolerance:g}"/>{custom}
+  <option integrator="implicitfast"{solver}/>{custom}
   <asset>
     <material name="floor" rgba="{rgba('floor')}"/>
     <material name="wall" rgba="{rgba('wall')}"/>

@@ -31,6 +31,8 @@ for _line in _probe.getvalue().splitlines():
     print(_line)
 
 from softdmp_jax.envs import sensors
+from softdmp_jax.options import (check_fields, each, finite, in_range, nonneg, nonneg_int, one_of,
+                                 option, positive, positive_int, require)
 from softdmp_jax.envs.layout import (COLORS, GOAL_HEIGHT, GOAL_RADIUS, ROBOT, MazeLayout,
                                      load_layout, scene_mjcf)
 
@@ -46,81 +48,66 @@ SOLVERS = {
 }
 
 
+def _speed(limit, unit):
+  return lambda v: None if abs(v) <= limit + 1e-9 else f"exceeds the Waffle Pi's {limit} {unit}"
+
+
 @dataclasses.dataclass(frozen=True)
 class MazeOptions:
   """Every number of the task, with its default (project choices are marked in docs/envs.md).
 
-  linear_velocity, angular_velocities: the ROBOTIS action table (m/s, rad/s).
-  control_period: seconds per action; timestep: physics step (substeps = period / timestep).
-  iterations, ls_iterations, tolerance: the Newton constraint solver's iteration cap, its
-  line-search cap and tolerance; max_contacts: chassis-wall contacts the solver sees (0: one
-  per wall); substep_unroll: `lax.scan` unroll of the substeps (layout.scene_mjcf,
-  docs/envs.md: chosen by measurement against MuJoCo's C engine).
-  n_beams: lidar beams over 360 degrees (LDS-01 has 360); lidar_min/max: range (m);
-  lidar_noise: Gaussian sigma (m), 0 for none. image_size: (H, W) or None for no camera;
-  hfov: horizontal field of view (rad). goal_reach: centre distance (m) counted as reaching
-  the goal. goal_reward, collision_reward. max_episode_steps: truncation (control steps).
-  start_noise_xy: half-width (m) of the random start box; start_noise_heading (rad).
-  obs_keys: which observations to return, any of OBS_KEYS. final_obs: also return the
-  observation an action reached when the episode ended there (info['final_obs']; costs a
-  second render).
+  Each field carries its check and help (softdmp_jax.options); the sweep configs' [env]
+  section is derived from the fields marked settable. The solver settings (iterations,
+  ls_iterations, tolerance, max_contacts, substep_unroll) were chosen by measurement against
+  MuJoCo's C engine (layout.scene_mjcf, docs/envs.md).
   """
 
-  linear_velocity: float = 0.15
-  angular_velocities: tuple = (1.5, 0.75, 0.0, -0.75, -1.5)
-  control_period: float = 0.2
-  timestep: float = 0.02
-  iterations: int = 8
-  ls_iterations: int = 20
-  tolerance: float = 1e-6
-  max_contacts: int = 4
-  substep_unroll: int = 1
-  n_beams: int = 24
-  lidar_min: float = 0.12
-  lidar_max: float = 3.5
-  lidar_noise: float = 0.0
-  image_size: tuple | None = (32, 32)
-  hfov: float = 1.0856
-  goal_reach: float = 0.35
-  goal_reward: float = 5.0
-  collision_reward: float = -0.5
-  max_episode_steps: int = 1000
-  start_noise_xy: float = 0.2
-  start_noise_heading: float = 0.3
-  obs_keys: tuple = ("lidar", "image")
-  final_obs: bool = False
+  linear_velocity: float = option(0.15, "forward speed of every action (m/s)",
+                                  _speed(ROBOT["max_linear"], "m/s"))
+  angular_velocities: tuple = option((1.5, 0.75, 0.0, -0.75, -1.5),
+                                     "the actions' turn rates (rad/s), the ROBOTIS table",
+                                     each(_speed(ROBOT["max_angular"], "rad/s")), kind="floats")
+  control_period: float = option(0.2, "seconds per action", positive)
+  timestep: float = option(0.02, "physics step (s); substeps = control_period / timestep",
+                           positive)
+  iterations: int = option(8, "the physics solver's Newton iteration cap", positive_int)
+  ls_iterations: int = option(20, "the physics solver's line-search cap", positive_int)
+  tolerance: float = option(1e-6, "the physics solver's tolerance", positive)
+  max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
+                             nonneg_int)
+  substep_unroll: int = option(1, "lax.scan unroll of the physics substeps", positive_int)
+  n_beams: int = option(24, "lidar beams over 360 degrees (the LDS-01 has 360)",
+                        in_range(1, 3600))
+  lidar_min: float = option(0.12, "lidar's minimum range (m)", nonneg)
+  lidar_max: float = option(3.5, "lidar's maximum range (m)", positive)
+  lidar_noise: float = option(0.0, "Gaussian sigma of the lidar (m), 0 for none", nonneg)
+  image_size: tuple | None = option((32, 32), "camera (H, W), or None for no camera",
+                                    toml=False)
+  hfov: float = option(1.0856, "camera's horizontal field of view (rad)", positive)
+  goal_reach: float = option(0.35, "centre distance (m) that reaches the goal", positive)
+  goal_reward: float = option(5.0, "reward for reaching the goal (absorbing)", finite)
+  collision_reward: float = option(-0.5, "reward of a control step touching a wall", finite)
+  max_episode_steps: int = option(1000, "truncation (control steps)", positive_int)
+  start_noise_xy: float = option(0.2, "half-width (m) of the random start box", nonneg)
+  start_noise_heading: float = option(0.3, "heading noise at the start (rad)", nonneg)
+  obs_keys: tuple = option(("lidar", "image"), f"observations to return, any of {OBS_KEYS}",
+                           each(one_of(*OBS_KEYS)), toml=False)
+  final_obs: bool = option(False, "also return the observation an episode ended on "
+                           "(info['final_obs']; costs a second render)", toml=False)
 
   def __post_init__(self):
-    def need(ok, msg):
-      if not ok:
-        raise ValueError(f"maze env option {msg}")
-    need(self.control_period > 0 and self.timestep > 0, "control_period and timestep must be > 0")
+    check_fields(self)
     ratio = self.control_period / self.timestep
-    need(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
-         f"control_period ({self.control_period}) must be a multiple of timestep ({self.timestep})")
-    for name in ("iterations", "ls_iterations", "substep_unroll"):
-      value = getattr(self, name)
-      need(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
-           f"{name} must be a positive integer, got {value!r}")
-    need(isinstance(self.max_contacts, int) and self.max_contacts >= 0,
-         f"max_contacts must be an integer >= 0 (0: one contact per wall), got "
-         f"{self.max_contacts!r}")
-    need(self.tolerance > 0, f"tolerance must be > 0, got {self.tolerance!r}")
-    need(1 <= self.n_beams <= 3600, f"n_beams must be in [1, 3600], got {self.n_beams}")
-    need(0 <= self.lidar_min < self.lidar_max, "needs 0 <= lidar_min < lidar_max")
-    need(self.lidar_noise >= 0, "lidar_noise must be >= 0")
-    need(abs(self.linear_velocity) <= ROBOT["max_linear"] + 1e-9,
-         f"linear_velocity exceeds the Waffle Pi's {ROBOT['max_linear']} m/s")
-    need(len(self.angular_velocities) >= 1 and all(
-        abs(w) <= ROBOT["max_angular"] + 1e-9 for w in self.angular_velocities),
-         f"angular velocities must lie within the Waffle Pi's {ROBOT['max_angular']} rad/s")
-    need(self.image_size is None or (len(self.image_size) == 2 and min(self.image_size) >= 1),
-         "image_size must be (H, W) or None")
-    need(self.max_episode_steps >= 1, "max_episode_steps must be >= 1")
-    unknown = sorted(set(self.obs_keys) - set(OBS_KEYS))
-    need(not unknown, f"obs_keys: unknown {unknown}; choose from {list(OBS_KEYS)}")
-    need("image" not in self.obs_keys or self.image_size is not None,
-         "obs_keys has 'image' but image_size is None")
+    require(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
+            ("control_period", "timestep"), f"control_period ({self.control_period}) must be "
+            f"a multiple of timestep ({self.timestep})")
+    require(self.lidar_min < self.lidar_max, ("lidar_min", "lidar_max"),
+            f"lidar_min ({self.lidar_min}) must be below lidar_max ({self.lidar_max})")
+    require(self.image_size is None or (len(self.image_size) == 2
+                                        and min(self.image_size) >= 1),
+            "image_size", f"image_size must be (H, W) or None, got {self.image_size!r}")
+    require("image" not in self.obs_keys or self.image_size is not None,
+            ("obs_keys", "image_size"), "obs_keys has 'image' but image_size is None")
 
   @property
   def substeps(self) -> int:

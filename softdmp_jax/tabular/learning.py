@@ -35,6 +35,7 @@ import jax.numpy as jnp
 
 from softdmp_jax import operators as ops
 from softdmp_jax.policies import HParams, behaviour_probs, module_update_mask, sample_action
+from softdmp_jax.options import OptionError, check_fields, one_of, option, positive_int
 from softdmp_jax.random import counter_uniforms
 from softdmp_jax.tabular.mdp import TabularMDP
 
@@ -46,21 +47,21 @@ METHODS = ("sql", "softdmp_one", "softdmp_sep")
 @dataclasses.dataclass(frozen=True)
 class TabularConfig:
   """Static settings: they shape the program. Everything that may vary in a batch is in
-  TabularHParams."""
+  TabularHParams. Each field carries its check and help (softdmp_jax.options); the sweep
+  configs' [learning] section takes the settable ones (the method is each [[run]]'s)."""
 
-  method: str = "sql"
-  n_steps: int = 20_000
-  chunk_steps: int = 1_000
-  max_episode_steps: int = 200
-  max_episodes: int = 1_000
+  method: str = option("sql", "the learner", one_of(*METHODS), toml=False)
+  n_steps: int = option(30_000, "agent steps per run", positive_int)
+  chunk_steps: int = option(1_000, "steps per compiled chunk", positive_int)
+  max_episode_steps: int = option(200, "truncation length", positive_int)
+  max_episodes: int = option(2_000, "episodes recorded per run (later ones are counted)",
+                             positive_int)
 
   def __post_init__(self):
     if self.method not in METHODS:
-      raise ValueError(f"unknown tabular method {self.method!r}; choose one of {METHODS}")
-    for name in ("n_steps", "chunk_steps", "max_episode_steps", "max_episodes"):
-      value = getattr(self, name)
-      if not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+      raise OptionError(("method",), f"unknown tabular method {self.method!r}; choose one of "
+                        f"{METHODS}")
+    check_fields(self)
 
   @property
   def num_modules(self) -> int:

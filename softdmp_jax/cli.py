@@ -32,13 +32,13 @@ def _cmd_list(args) -> int:
 
 
 def _cmd_keys(args) -> int:
-  from softdmp_jax.config import RUN_SCHEMA, schemas
+  from softdmp_jax.config import run_schema, schemas
 
   kinds = [args.kind] if args.kind else sorted(schemas())
   for kind in kinds:
     sections = dict(schemas()[kind])
     if kind != "qvi":
-      sections["[run]"] = RUN_SCHEMA  # printed as [[run]]
+      sections["[run]"] = run_schema()  # printed as [[run]]
     for section, keys in sections.items():
       print(f"{kind}: [{section}]")
       for name, key in keys.items():
@@ -102,7 +102,7 @@ def _cmd_redraw(args) -> int:
   from softdmp_jax.envs.layout import LayoutError
 
   try:
-    from softdmp_jax.deep.sweep import redraw
+    from softdmp_jax.report import redraw
 
     for folder in args.folder:
       redraw(folder, smooth=args.smooth)

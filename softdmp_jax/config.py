@@ -173,21 +173,24 @@ def tabular_config(learning: dict, method: str = "sql"):
   return TabularConfig(method=method, **_fields_of(TabularConfig, learning))
 
 
-# Each [[run]] of a learning config: one labelled configuration. dqn and dmp are sql and
-# softdmp_one with their etas fixed at +inf and (+inf, -inf).
-RUN_SCHEMA = {
-    "label": Key("str", None),
-    "method": Key("str", "sql", one_of("dqn", "sql", "dmp", "softdmp_one", "softdmp_sep")),
-    "eta": Key("eta", None, None, "sql: the eta"),
-    "eta_plus": Key("eta", None, None, "MaxPain: eta+ (>= 0)"),
-    "eta_minus": Key("eta", None, None, "MaxPain: eta- (<= 0)"),
-    "alpha": Key("float", None, positive, "overrides learning.alpha (MaxPain: alpha+)"),
-    "alpha_minus": Key("float", None, positive, "MaxPain: overrides alpha-"),
-    "gamma": Key("float", None, gamma, "overrides the discount (MaxPain: gamma+)"),
-    "gamma_minus": Key("float", None, gamma, "MaxPain: overrides gamma-"),
-    "behaviour": Key("str", None, one_of("soft", "greedy", "boltzmann"),
-                     "overrides learning.behaviour"),
-}
+@functools.cache
+def run_schema() -> dict[str, Key]:
+  """The keys of each [[run]] of a learning config: one labelled configuration of one of the
+  paper's methods (policies.METHODS; dqn and dmp have their etas fixed, FIXED_ETAS)."""
+  from softdmp_jax.policies import BEHAVIOURS, METHODS
+
+  return {
+      "label": Key("str", None),
+      "method": Key("str", "sql", one_of(*METHODS)),
+      "eta": Key("eta", None, None, "sql: the eta"),
+      "eta_plus": Key("eta", None, None, "MaxPain: eta+ (>= 0)"),
+      "eta_minus": Key("eta", None, None, "MaxPain: eta- (<= 0)"),
+      "alpha": Key("float", None, positive, "overrides learning.alpha (MaxPain: alpha+)"),
+      "alpha_minus": Key("float", None, positive, "MaxPain: overrides alpha-"),
+      "gamma": Key("float", None, gamma, "overrides the discount (MaxPain: gamma+)"),
+      "gamma_minus": Key("float", None, gamma, "MaxPain: overrides gamma-"),
+      "behaviour": Key("str", None, one_of(*BEHAVIOURS), "overrides learning.behaviour"),
+  }
 
 
 def _coerce(where: str, spec: Key, value):
@@ -323,6 +326,10 @@ def validate(raw: dict, where: str = "config") -> dict:
 
 
 def _check_runs(where: str, runs) -> list[dict]:
+  """The [[run]] tables, checked; dqn's and dmp's fixed etas filled in (policies.FIXED_ETAS).
+  A run's learner is derived from its method where needed (policies.learner_of)."""
+  from softdmp_jax.policies import FIXED_ETAS, is_maxpain
+
   if not isinstance(runs, list) or not runs:
     raise ConfigError(f"{where}: needs at least one [[run]] table")
   out = []
@@ -330,22 +337,17 @@ def _check_runs(where: str, runs) -> list[dict]:
     name = f"run[{i}]"
     if not isinstance(run, dict):
       raise ConfigError(f"{where}: {name} must be a table")
-    run = _check_table(where, name, run, RUN_SCHEMA)
-    if run["method"] in ("dqn", "dmp"):
+    run = _check_table(where, name, run, run_schema())
+    fixed = FIXED_ETAS.get(run["method"])
+    if fixed:
       if any(run[k] is not None for k in ("eta", "eta_plus", "eta_minus")):
         raise ConfigError(f"{where}: {name}: method {run['method']!r} fixes its etas "
                           "(dqn: +inf, dmp: (+inf, -inf)); give none")
-      run["program"] = "sql" if run["method"] == "dqn" else "softdmp_one"
-      if run["method"] == "dqn":
-        run["eta"] = math.inf
-      else:
-        run["eta_plus"], run["eta_minus"] = math.inf, -math.inf
-    elif run["method"] == "sql":
-      run["program"] = "sql"
+      run.update(fixed)
+    elif not is_maxpain(run["method"]):
       if run["eta"] is None or run["eta_plus"] is not None or run["eta_minus"] is not None:
         raise ConfigError(f"{where}: {name}: method 'sql' takes eta (and not eta_plus/eta_minus)")
     else:
-      run["program"] = run["method"]
       if run["eta_plus"] is None or run["eta_minus"] is None or run["eta"] is not None:
         raise ConfigError(f"{where}: {name}: method {run['method']!r} takes eta_plus and "
                           "eta_minus (and not eta)")

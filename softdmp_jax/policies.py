@@ -12,6 +12,37 @@ import jax.numpy as jnp
 
 from softdmp_jax import operators as ops
 
+# One vocabulary for both learners. A *method* is one of the paper's five; the *learner* is
+# the update it runs (one of LEARNERS; its index is the deep agents' traced `learner` leaf).
+# DQN is SQL at eta = +inf and DMP is softDMP-one at (eta+, eta-) = (+inf, -inf): FIXED_ETAS.
+LEARNERS = ("sql", "softdmp_one", "softdmp_sep")
+METHODS = {"dqn": "sql", "sql": "sql", "dmp": "softdmp_one", "softdmp_one": "softdmp_one",
+           "softdmp_sep": "softdmp_sep"}
+FIXED_ETAS = {"dqn": {"eta": float("inf")},
+              "dmp": {"eta_plus": float("inf"), "eta_minus": float("-inf")}}
+
+
+def learner_of(method: str) -> str:
+  """The learner a method runs (dqn: sql; dmp: softdmp_one)."""
+  if method not in METHODS:
+    raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
+  return METHODS[method]
+
+
+def is_maxpain(method: str) -> bool:
+  """Whether a method has the two modules [Q+, Q-] (DMP and the softDMPs)."""
+  return learner_of(method) != "sql"
+
+
+def learner_index(learner):
+  """A learner as its index into LEARNERS: a Python int for a name or int (static), else the
+  traced array as it is."""
+  if isinstance(learner, str):
+    if learner not in LEARNERS:
+      raise ValueError(f"unknown learner {learner!r}; choose one of {LEARNERS}")
+    return LEARNERS.index(learner)
+  return learner
+
 
 @flax.struct.dataclass
 class HParams:
@@ -62,19 +93,23 @@ def acting_etas(reading, eta, tau) -> jax.Array:
   return jnp.where(reading == 0, eta, jnp.where(reading == 1, greedy, boltz)).astype(eta.dtype)
 
 
-def behaviour_probs(method: str, q_s: jax.Array, hp, eta_act=None) -> jax.Array:
+def behaviour_probs(learner, q_s: jax.Array, hp, eta_act=None) -> jax.Array:
   """The behaviour policy at the agents' states, before exploration.
 
-  q_s: [M, A, ...] (agents trailing); hp leaves [M, ...]. eta_act: the etas the sub-policies
-  act with (`acting_etas`), default hp.eta; the hard-max weight always compares the values
-  at the backup's etas. Returns [A, ...].
+  learner: a name in LEARNERS or its index, static or traced (then both policies are
+  computed and one selected). q_s: [M, A, ...] (agents trailing); hp leaves [M, ...].
+  eta_act: the etas the sub-policies act with (`acting_etas`), default hp.eta; the hard-max
+  weight always compares the values at the backup's etas. Returns [A, ...].
   """
   eta_act = hp.eta if eta_act is None else eta_act
-  if method == "sql":
-    return ops.soft_policy(q_s[0], jnp.abs(eta_act[0]), axis=0)
-  return ops.mix_policies(ops.soft_policy(q_s[0], eta_act[0], axis=0),
-                          ops.flipped_policy(q_s[1], eta_act[1], axis=0),
-                          acts_from_plus(q_s, hp), axis=0)
+  i = learner_index(learner)
+  sql = lambda: ops.soft_policy(q_s[0], jnp.abs(eta_act[0]), axis=0)
+  maxpain = lambda: ops.mix_policies(ops.soft_policy(q_s[0], eta_act[0], axis=0),
+                                     ops.flipped_policy(q_s[1], eta_act[1], axis=0),
+                                     acts_from_plus(q_s, hp), axis=0)
+  if isinstance(i, int):
+    return sql() if i == 0 else maxpain()
+  return jnp.where(i == 0, sql(), maxpain())
 
 
 def acts_from_plus(q_s: jax.Array, hp) -> jax.Array:
@@ -96,13 +131,18 @@ def sample_action(probs: jax.Array, epsilon, u_explore, u_policy) -> jax.Array:
   return jnp.clip(a, 0, n - 1).astype(jnp.int32)
 
 
-def module_update_mask(method: str, q_s: jax.Array, a, hp, u_disc):
-  """Which tables learn from this transition: [M, ...] in {0, 1}."""
+def module_update_mask(learner, q_s: jax.Array, a, hp, u_disc):
+  """Which modules learn from this transition (softDMP-sep: which buffer it goes to), [M, ...]
+  in {0, 1}: all for sql and softdmp_one; for softdmp_sep the negative one with probability
+  D = pi-(a|s) / (pi-(a|s) + pi+(a|s)), else the positive one. learner: a name in LEARNERS
+  or its index, static or traced."""
   ones = jnp.ones((q_s.shape[0],) + q_s.shape[2:], q_s.dtype)
-  if method != "softdmp_sep":
+  i = learner_index(learner)
+  if isinstance(i, int) and i != 2:
     return ones
   take = lambda logp: jnp.take_along_axis(logp, a[None], axis=0)[0]
   d = ops.discriminator(take(ops.log_soft_policy(q_s[0], hp.eta[0], axis=0)),
                         take(ops.log_soft_policy(q_s[1], hp.eta[1], axis=0)))
   to_negative = (u_disc < d).astype(q_s.dtype)
-  return jnp.stack([1.0 - to_negative, to_negative])
+  routed = jnp.stack([1.0 - to_negative, to_negative])
+  return routed if isinstance(i, int) else jnp.where(i == 2, routed, ones)

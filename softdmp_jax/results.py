@@ -14,6 +14,7 @@ import json
 import os
 import pathlib
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -138,3 +139,64 @@ def manifest(started: dt.datetime, wall_s: float, extra: dict | None = None) -> 
       "device": device_info(),
       **(extra or {}),
   }
+
+
+class ResultsFolder:
+  """One sweep's results folder (results/NAME/) and every file in it.
+
+  A run goes: `begin(cfg)` writes config.json and removes an older manifest (a manifest
+  exists only once a run finished); training keeps its checkpoints in `checkpoint/` and, in
+  a multi-process run, each process's share in `shards/processNNN/`; the report writes
+  agents.npz / summary.csv / figures (their `.partial` versions if interrupted); `finish`
+  writes manifest.json and clears the checkpoints, shards and partial files.
+  """
+
+  def __init__(self, path):
+    self.path = pathlib.Path(path)
+
+  def __truediv__(self, name) -> pathlib.Path:
+    return self.path / name
+
+  def __repr__(self) -> str:
+    return f"ResultsFolder({str(self.path)!r})"
+
+  @property
+  def name(self) -> str:
+    return self.path.name
+
+  @property
+  def checkpoints(self) -> pathlib.Path:
+    return self.path / "checkpoint"
+
+  def shard(self, process: int) -> "ResultsFolder":
+    """Where process `process` of a multi-process sweep keeps its share."""
+    return ResultsFolder(self.path / "shards" / f"process{process:03d}")
+
+  def finished_with(self, cfg: dict) -> bool:
+    """Whether a run of `cfg` already finished here (its manifest and the same config)."""
+    return (self.path / "manifest.json").is_file() and same_config(self.path / "config.json",
+                                                                    cfg)
+
+  def begin(self, cfg: dict) -> None:
+    save_json(self.path / "config.json", cfg)
+    (self.path / "manifest.json").unlink(missing_ok=True)
+
+  def stem(self, interrupted: bool) -> str:
+    """The suffix of the files an interrupted run writes (agents.partial.npz, ...)."""
+    return ".partial" if interrupted else ""
+
+  def save_partial_manifest(self, extra: dict) -> None:
+    save_json(self.path / "manifest.partial.json", extra)
+
+  def finish(self, started: dt.datetime, wall_s: float, extra: dict | None) -> None:
+    """The run is complete: its manifest, and no checkpoints, shards or partial files."""
+    self.clear_work()
+    for name in ("agents.partial.npz", "manifest.partial.json"):
+      (self.path / name).unlink(missing_ok=True)
+    save_json(self.path / "manifest.json", manifest(started, wall_s, extra))
+
+  def clear_work(self) -> None:
+    """Remove the checkpoints and shards (and the folder, if nothing else is left in it)."""
+    shutil.rmtree(self.checkpoints, ignore_errors=True)
+    shutil.rmtree(self.path / "shards", ignore_errors=True)
+

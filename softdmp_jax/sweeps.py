@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import datetime as dt
-import math
 import pathlib
 import time
 from collections import defaultdict
@@ -12,8 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from softdmp_jax import plots, results
+from softdmp_jax import report, results
 from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
+from softdmp_jax.policies import learner_of
 from softdmp_jax.config import tabular_config
 from softdmp_jax.tabular.learning import TabularHParams, make_train
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze
@@ -112,43 +112,11 @@ def _run_qvi(cfg, mdp, out_dir, progress, log):
   t = time.perf_counter()
   res = jax.device_get(solve(jnp.asarray(etas)))
   log(f"  solved in {time.perf_counter() - t:.2f} s (including compilation)")
-  results.save_npz(out_dir / "arrays.npz", eta=etas, q=res.q, v=res.v,
-                   iterations=res.iterations, residual=res.residual,
-                   cells=np.asarray(mdp.cells), absorbing=np.asarray(mdp.absorbing))
-  start = int(mdp.start)
-  rows = [{"eta": plots.eta_label(float(e)), "gamma": c["gamma"], "iterations": int(res.iterations[i]),
-           "residual": float(res.residual[i]), "converged": bool(res.residual[i] <= c["tol"]),
-           "v_min": float(res.v[i].min()), "v_mean": float(res.v[i].mean()),
-           "v_max": float(res.v[i].max()), "v_start": float(res.v[i][start])}
-          for i, e in enumerate(etas)]
-  results.save_csv(out_dir / "summary.csv", rows)
+  rows, figures = report.qvi_report(cfg, mdp, out_dir, etas, res)
   if not all(r["converged"] for r in rows):
     log("  warning: some etas hit max_iters before tol; see summary.csv")
-
-  figures = []
-  if cfg["mdp"]["kind"] == "chain":
-    fig = plots.chain_values(etas, res.v, f"{mdp.name}: V* of soft QVI (gamma={c['gamma']})")
-    figures.append(("chain_values.png", fig))
-  else:
-    lo, hi = int(np.argmin(etas)), int(np.argmax(etas))
-    name = lambda i: "max" if etas[i] == np.inf else "min" if etas[i] == -np.inf else (
-        f"eta={plots.eta_label(float(etas[i]))}")
-    fig = plots.grid_values(mdp, {f'"{name(hi)}" operator': res.v[hi],
-                                  f'"{name(lo)}" operator': res.v[lo]},
-                            f"{mdp.name}: V* (gamma={c['gamma']})")
-    figures.append(("grid_values.png", fig))
-    q_hi, q_lo = res.q[hi], res.q[lo]
-    panels = {f"(a) argmax Q^{name(hi)}": plots.tied_actions(q_hi, True),
-              f"(b) argmin Q^{name(hi)}": plots.tied_actions(q_hi, False),
-              f"(c) argmax Q^{name(lo)}": plots.tied_actions(q_lo, True),
-              f"(d) argmin Q^{name(lo)}": plots.tied_actions(q_lo, False)}
-    figures.append(("grid_policies.png", plots.grid_policies(
-        mdp, panels, f"{mdp.name}: two-end policies (black bar: stop)")))
-  for fname, fig in figures:
-    results.save_figure(out_dir / fname, fig)
-    plots.plt.close(fig)
-  log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, {', '.join(f for f, _ in figures)})")
-  return {"figures": [f for f, _ in figures]}
+  log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, {', '.join(figures)})")
+  return {"figures": figures}
 
 
 # ---------------------------------------------------------- tabular learning (Fig 3)
@@ -176,7 +144,7 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
   seeds = learning["seeds"]
   groups = defaultdict(list)
   for i, run in enumerate(cfg["run"]):
-    groups[run["program"]].append((i, run))
+    groups[learner_of(run["method"])].append((i, run))
   n_dev = batch_mesh().size
   log(f"tabular learning on {mdp.name}: {len(cfg['run'])} configurations x {seeds} seeds, "
       f"{learning['n_steps']} steps each, {len(groups)} compiled program(s), {n_dev} device(s)")
@@ -217,35 +185,7 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
     log(f"  {method}: {n} agents in {dt_group:.1f} s "
         f"({n * tcfg.n_steps / dt_group / 1e6:.2f} M agent-steps/s incl. compilation)")
 
-  rows, curves = [], {}
-  cap = learning["max_episodes"]
-  for i, run in enumerate(cfg["run"]):
-    d = per_run[i]
-    n_ep = np.minimum(d["count"], cap)
-    common = int(n_ep.min())
-    lengths, rets, succ = d["length"][:, :common], d["ret"][:, :common], d["success"][:, :common]
-    curves[run["label"]] = {"step length": lengths, "reward": rets}
-    tail = slice(common - max(1, common // 4), common)
-    etas = (plots.eta_label(run["eta"]) if run["program"] == "sql" else
-            f"({plots.eta_label(run['eta_plus'])}, {plots.eta_label(run['eta_minus'])})")
-    rows.append({
-        "label": run["label"], "method": run["method"], "eta": etas, "seeds": seeds,
-        "episodes_mean": float(d["count"].mean()), "episodes_plotted": common,
-        "step_length_mean": float(lengths.mean()) if common else math.nan,
-        "reward_mean": float(rets.mean()) if common else math.nan,
-        "success_rate": float(succ.mean()) if common else math.nan,
-        "step_length_last_quarter": float(lengths[:, tail].mean()) if common else math.nan,
-        "reward_last_quarter": float(rets[:, tail].mean()) if common else math.nan,
-        "reward_last_quarter_seed_std": float(rets[:, tail].mean(1).std()) if common else math.nan,
-    })
-  results.save_csv(out_dir / "summary.csv", rows)
-  results.save_npz(out_dir / "arrays.npz", **{
-      f"run{i}_{k}": v for i, d in per_run.items() for k, v in d.items()})
-  fig = plots.learning_curves(curves, learning["smooth"],
-                              f"{mdp.name}: tabular learning, {seeds} seeds "
-                              f"(moving average {learning['smooth']}, band ±1 std)")
-  results.save_figure(out_dir / "learning_curves.png", fig)
-  plots.plt.close(fig)
+  report.tabular_report(cfg, mdp.name, out_dir, per_run)
   log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, learning_curves.png, groups/)")
   return {"agent_steps": steps_done, "learning_wall_s": round(t_learn, 3),
           "figures": ["learning_curves.png"]}

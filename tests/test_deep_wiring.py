@@ -13,7 +13,7 @@ from softdmp_jax import operators as ops
 from softdmp_jax.config import ConfigError, load_config
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, hparams_for, make_train, stack_hparams
-from softdmp_jax.deep.sweep import untrained_modules
+from softdmp_jax.report import untrained_modules
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.policies import acting_etas, behaviour_probs
 

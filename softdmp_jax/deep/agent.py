@@ -2,14 +2,14 @@
 
 One learner serves all five methods, in one compiled program. Every agent holds two
 Q-networks (parameters stacked on a leading module axis) and two replay buffers, and a
-traced `kind` says which method it is:
+traced `learner` says which update its method runs (policies.LEARNERS, policies.METHODS):
 
-- kind 0, SQL: module 0 learns the full reward R with one eta (module 1 is idle); one buffer.
+- learner 0, SQL: module 0 learns the full reward R with one eta (module 1 is idle); one buffer.
   DQN is SQL at eta = +inf.
-- kind 1, softDMP-one: Q+ (module 0) learns r+ = max(R, 0) with eta+, Q- (module 1) learns
+- learner 1, softDMP-one: Q+ (module 0) learns r+ = max(R, 0) with eta+, Q- (module 1) learns
   r- = min(R, 0) with eta-; both sample one shared buffer. DMP is softDMP-one at
   (eta+, eta-) = (+inf, -inf).
-- kind 2, softDMP-sep: as kind 1, but each transition goes to the negative buffer (Q-'s)
+- learner 2, softDMP-sep: as learner 1, but each transition goes to the negative buffer (Q-'s)
   with probability D = pi-(a|s) / (pi-(a|s) + pi+(a|s)), else to the positive one (Q+'s).
 
 Every module learns with the same soft target y = r + gamma (1 - terminal) MM_eta
@@ -31,7 +31,7 @@ for pain-seeking actions). Every agent records diagnostics (`Diagnostics`): upda
 module, steps acting from pi+, and the state values in wall-contact and free states.
 
 Every agent learns online from its own robot; the batch is over agents. eta, alpha, gamma,
-epsilon and kind are traced leaves (`DeepHParams`), so one program serves a whole
+epsilon and learner are traced leaves (`DeepHParams`), so one program serves a whole
 method x eta x seed grid. `make_train(env, config)` returns batch-first functions (vmap is inside):
 the step counter is shared by the batch, so "learn every k steps" and "copy the target every
 T steps" are real branches rather than per-agent selects.
@@ -52,12 +52,10 @@ from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.networks import CONVS, FusionQNet, resolve_conv
 from softdmp_jax.options import (check_fields, each, nonneg_int, one_of, option, positive,
                                  positive_int, require)
-from softdmp_jax.policies import (BEHAVIOURS, HParams, acting_etas, acts_from_plus,
-                                  behaviour_probs, module_update_mask, sample_action)
+from softdmp_jax.policies import (BEHAVIOURS, FIXED_ETAS, HParams, acting_etas,
+                                  acts_from_plus, behaviour_probs, learner_index, learner_of,
+                                  module_update_mask, sample_action)
 
-KINDS = ("sql", "softdmp_one", "softdmp_sep")
-# The paper's five methods and the kind each one is (dqn and dmp with their etas fixed).
-METHODS = {"dqn": 0, "sql": 0, "dmp": 1, "softdmp_one": 1, "softdmp_sep": 2}
 OPTIMIZERS = ("sgd", "adam", "rmsprop")
 
 
@@ -66,7 +64,7 @@ class DeepHParams:
   """One agent's hyperparameters, all traced (a batch of agents: a leading axis on each).
 
   eta, alpha, gamma: [2], modules [Q+, Q-] (SQL: [Q, unused]). epsilon: final exploration
-  probability. kind: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (KINDS). maze: int32, the
+  probability. learner: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (policies.LEARNERS). maze: int32, the
   index of the agent's maze in an env of several (`make_env([...])`; 0 in a one-maze env), so
   one program can train on several mazes at once. behaviour: int32, the acting reading
   (index into policies.BEHAVIOURS); tau0, tau_k: the "boltzmann" reading's temperature
@@ -77,7 +75,7 @@ class DeepHParams:
   alpha: jax.Array
   gamma: jax.Array
   epsilon: jax.Array
-  kind: jax.Array
+  learner: jax.Array
   maze: jax.Array
   behaviour: jax.Array
   tau0: jax.Array
@@ -195,11 +193,11 @@ class DeepTrainer(NamedTuple):
   learn: Callable  # one agent's minibatch update (unbatched)
 
 
-def module_rewards(kind, r: jax.Array) -> jax.Array:
-  """The reward each module learns: [2, ...]. SQL (kind 0): (R, 0); MaxPain: (r+, r-) =
+def module_rewards(learner, r: jax.Array) -> jax.Array:
+  """The reward each module learns: [2, ...]. SQL (learner 0): (R, 0); MaxPain: (r+, r-) =
   (max(R, 0), min(R, 0))."""
   r_plus, r_minus = ops.split_reward(r)
-  single = jnp.asarray(kind) == 0
+  single = jnp.asarray(learner_index(learner)) == 0
   return jnp.stack([jnp.where(single, r, r_plus), jnp.where(single, 0.0, r_minus)])
 
 
@@ -248,9 +246,9 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
   per_module = jax.vmap  # over the module axis; in_axes=(0, None) shares an input
 
   def init_agent(key, hp: DeepHParams) -> AgentState:
-    if hp.eta.shape != (2,) or hp.kind.shape != ():
+    if hp.eta.shape != (2,) or hp.learner.shape != ():
       raise ValueError(f"one agent's hyperparameters need eta of shape (2,) and a scalar "
-                       f"kind, got {hp.eta.shape} and {hp.kind.shape}")
+                       f"learner, got {hp.eta.shape} and {hp.learner.shape}")
     k_env, k_net, k_agent = jax.random.split(key, 3)
     env_state = env.reset(k_env, hp.maze)
     params = per_module(net.init, (0, None))(jax.random.split(k_net, 2), env_state.obs)
@@ -277,16 +275,15 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     q = per_module(net.apply, (0, None))(agent.params, obs)  # [2, A]
     tau = hp.tau0 / (1.0 + agent.episodes.count.astype(jnp.float32) * hp.tau_k)
     eta_act = acting_etas(hp.behaviour, hp.eta, tau)
-    probs = jnp.where(hp.kind == 0, behaviour_probs("sql", q, hp, eta_act),
-                      behaviour_probs("softdmp_one", q, hp, eta_act))
+    probs = behaviour_probs(hp.learner, q, hp, eta_act)
     u = jax.random.uniform(k_u, (2,))
     eps = exploration(agent.t, hp.epsilon, config.explore_steps)
     a = sample_action(probs, eps, u[0], u[1])
     nxt = env.step(agent.env, a)
     transition = {"obs": obs, "action": a, "reward": nxt.reward,
                   "next_obs": nxt.info["final_obs"], "terminal": nxt.done}
-    d_mask = module_update_mask("softdmp_sep", q, a, hp, jax.random.uniform(k_route))
-    negative = (hp.kind == 2) & (d_mask[1] > 0.5)
+    routed = module_update_mask(hp.learner, q, a, hp, jax.random.uniform(k_route))
+    negative = (hp.learner == 2) & (routed[1] > 0.5)  # one-buffer learners: all to buffer 0
     replay = rb.add(agent.replay, transition, jnp.stack([~negative, negative]))
     ep_return = agent.ep_return + nxt.reward
     # a bump is a contact that starts: this step touched, the one before (same episode) did not
@@ -306,7 +303,7 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     contact = was_touching.astype(jnp.int32)  # the state acted in
     d = agent.diag
     diag = d.replace(
-        acted_plus=d.acted_plus + ((hp.kind != 0) & (acts_from_plus(q, hp) > 0.5)),
+        acted_plus=d.acted_plus + ((hp.learner != 0) & (acts_from_plus(q, hp) > 0.5)),
         value_sum=d.value_sum.at[:, contact].add(values),
         value_n=d.value_n.at[contact].add(1))
     return agent.replace(env=nxt, replay=replay, key=key, t=agent.t + 1,
@@ -316,13 +313,13 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
   def learn(agent: AgentState, hp: DeepHParams) -> AgentState:
     """One minibatch update of every live module whose buffer holds min_replay transitions."""
     key, k0, k1 = jax.random.split(agent.key, 3)
-    buffers = jnp.stack([0, jnp.where(hp.kind == 2, 1, 0)])  # Q- reads the negative buffer
+    buffers = jnp.stack([0, jnp.where(hp.learner == 2, 1, 0)])  # Q- reads the negative buffer
     batches = [rb.sample(agent.replay, buffers[m], k, config.batch_size)
                for m, k in enumerate((k0, k1))]
     batch = jax.tree.map(lambda *x: jnp.stack(x), *batches)  # module axis first
-    live = jnp.stack([True, hp.kind != 0])
+    live = jnp.stack([True, hp.learner != 0])
     ready = live & (agent.replay.size[buffers] >= jnp.asarray(config.warmup)[buffers])
-    r = jnp.stack([module_rewards(hp.kind, batch["reward"][m])[m] for m in range(2)])
+    r = jnp.stack([module_rewards(hp.learner, batch["reward"][m])[m] for m in range(2)])
     loss_fn = lambda p, tp, b, rm, e, g: td_loss(net.apply, p, tp, b, rm, e, g,
                                                   config.huber_delta)
     loss, grads = per_module(jax.value_and_grad(loss_fn))(
@@ -368,15 +365,12 @@ def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.02
   methods alpha and gamma_plus are Q+'s, alpha_minus and gamma_minus Q-'s. maze: the maze
   index in an env of several. behaviour: a name in policies.BEHAVIOURS (or its index, any
   batch shape); tau0, tau_k: the "boltzmann" reading's temperature schedule."""
-  if method not in METHODS:
-    raise ValueError(f"unknown method {method!r}; choose one of {sorted(METHODS)}")
-  inf = lambda like: jnp.full(jnp.shape(like) if like is not None else (), jnp.inf)
-  if method == "dqn":  # keep the batch shape of whatever eta came
-    eta = inf(eta)
-  if method == "dmp":
-    eta_plus, eta_minus = inf(eta_plus), -inf(eta_minus)
-  kind = METHODS[method]
-  if kind == 0:
+  learner = learner_index(learner_of(method))
+  given = {"eta": eta, "eta_plus": eta_plus, "eta_minus": eta_minus}
+  for name, value in FIXED_ETAS.get(method, {}).items():  # keep the batch shape of what came
+    given[name] = jnp.full(jnp.shape(given[name]) if given[name] is not None else (), value)
+  eta, eta_plus, eta_minus = given["eta"], given["eta_plus"], given["eta_minus"]
+  if learner == 0:
     if eta is None:
       raise ValueError(f"{method} needs eta")
     eta_plus, eta_minus, gamma_plus, alpha_minus, gamma_minus = eta, 0.0, gamma, 0.0, 0.0
@@ -395,7 +389,7 @@ def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.02
   hp = jax.tree.map(lambda x: jnp.broadcast_to(x, shape + x.shape[len(hp.epsilon.shape):]), hp)
   f32 = lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), shape)
   return DeepHParams(eta=hp.eta, alpha=hp.alpha, gamma=hp.gamma, epsilon=hp.epsilon,
-                     kind=jnp.full(shape, kind, jnp.int32),
+                     learner=jnp.full(shape, learner, jnp.int32),
                      maze=jnp.broadcast_to(jnp.asarray(maze, jnp.int32), shape),
                      behaviour=jnp.broadcast_to(jnp.asarray(behaviour, jnp.int32), shape),
                      tau0=f32(tau0), tau_k=f32(tau_k))

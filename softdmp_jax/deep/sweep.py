@@ -14,8 +14,6 @@ them, so an interrupted run still shows what it learned.
 from __future__ import annotations
 
 import json
-import math
-import pathlib
 import shutil
 import signal
 import threading
@@ -27,19 +25,16 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from softdmp_jax import distributed, plots, results
+from softdmp_jax import distributed, results
 from softdmp_jax.config import deep_config, maze_options
+from softdmp_jax.report import DIAG_FIELDS, EPISODE_FIELDS, draw_report
 from softdmp_jax.checkpoint import SweepCheckpoints
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
-from softdmp_jax.envs.layout import load_layout
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.options import settable
 from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
-
-# Methods in the order of the paper's legends; the first three carry an eta grid.
-METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
-
+from softdmp_jax.policies import is_maxpain
 
 def build_env(env_cfg: dict, mazes=None):
   """The env of a config's [env] section, with the transition's final observation on;
@@ -58,13 +53,12 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) ->
   def pick(run, key, default):
     return np.full(seeds, default if run.get(key) is None else run[key], np.float32)
 
+  etas = lambda run, *keys: {k: pick(run, k, None) for k in keys}
   hps = []
-  for run in runs:
-    sql = run["program"] == "sql"
+  for run in runs:  # the config has filled in dqn's and dmp's fixed etas
     hps.append(hparams_for(
-        run["method"], eta=None if run.get("eta") is None else pick(run, "eta", None),
-        eta_plus=None if sql or run["method"] == "dmp" else pick(run, "eta_plus", None),
-        eta_minus=None if sql or run["method"] == "dmp" else pick(run, "eta_minus", None),
+        run["method"], **(etas(run, "eta_plus", "eta_minus") if is_maxpain(run["method"])
+                          else etas(run, "eta")),
         alpha=pick(run, "alpha", learning["alpha"]),
         alpha_minus=pick(run, "alpha_minus", learning["alpha_minus"]),
         gamma=pick(run, "gamma", learning["gamma"]),
@@ -76,8 +70,6 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) ->
   return stack_hparams(hps)
 
 
-EPISODE_FIELDS = ("length", "collisions", "ret", "success", "bumps", "count")
-DIAG_FIELDS = ("updates", "acted_plus", "value_sum", "value_n")
 AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS + DIAG_FIELDS
 
 
@@ -340,172 +332,3 @@ def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
   return extra
 
 
-def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[list, list]:
-  """summary.csv and the figures of one maze sweep; returns (best rows, figure names)."""
-  learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
-  # files written before the diagnostics lack them: their summary keeps its old columns
-  fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added", "steps")
-            if k in agents or k in ("length", "collisions", "ret", "success", "count")]
-  per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds] for k in fields}
-             for i in range(len(cfg["run"]))}
-  rows, curves = summarize(cfg, per_run)
-  results.save_csv(out_dir / "summary.csv", rows)
-  best = best_per_method(rows)
-  name = cfg["experiment"]["name"]
-  status = (f"INTERRUPTED at step {steps_done} of {learning['n_steps']}; " if interrupted
-            else "")
-  # a shipped sweep is named after its maze; a user's may train another name on it
-  where = name if name == layout.name else f"{name} ({layout.name})"
-  title = (f"{status}{seeds} seeds (mean, band ±1 std; moving average "
-           f"{learning['smooth']})")
-  figures = []
-  if best:
-    fig = plots.learning_curves({plots.method_label(r): curves[r["label"]] for r in best},
-                                learning["smooth"], f"{where}: best eta per method, {title}")
-    results.save_figure(out_dir / "learning_curves.png", fig)
-    plots.plt.close(fig)
-    with_seeds = [{**r, "seed_points": tuple(curves[r["label"]][k].mean(1) for k in
-                                             ("step length", "collisions"))}
-                  if curves[r["label"]]["step length"].shape[1] else r for r in best]
-    fig = plots.method_scatter(rows, with_seeds, f"{where}: {status}average over "
-                               f"learning, {seeds} seeds (diamonds: each seed of the best); lower left is better")
-    results.save_figure(out_dir / "scatter.png", fig)
-    plots.plt.close(fig)
-    figures = ["learning_curves.png", "scatter.png"]
-  return best, figures
-
-
-def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
-  """Redraw a maze sweep's summary.csv and figures from the files it wrote (config.json,
-  agents[.partial].npz, manifest[.partial].json), without training: to look again at a
-  finished or interrupted run, or with another moving-average window (`smooth`). The agents
-  and the manifest are left as they are. Returns the names of the files written."""
-  out_dir = pathlib.Path(out_dir)
-  for interrupted, stem in ((False, ""), (True, ".partial")):
-    agents_path, manifest_path = out_dir / f"agents{stem}.npz", out_dir / f"manifest{stem}.json"
-    if agents_path.is_file() and manifest_path.is_file():
-      break
-  else:
-    raise FileNotFoundError(f"{out_dir}: no agents.npz and manifest.json (nor their .partial "
-                            "versions): not the results folder of a maze sweep")
-  cfg_path = out_dir / "config.json"
-  if not cfg_path.is_file():
-    raise FileNotFoundError(f"{out_dir}: no config.json beside {agents_path.name}")
-  try:
-    cfg = json.loads(cfg_path.read_text())
-    steps_done = json.loads(manifest_path.read_text())["timing"]["steps_done"]
-  except (KeyError, TypeError, json.JSONDecodeError) as err:
-    raise ValueError(f"{out_dir}: {manifest_path.name} or config.json unreadable "
-                     f"({type(err).__name__}: {err})") from None
-  if not isinstance(cfg, dict) or cfg.get("experiment", {}).get("kind") != "maze_learning":
-    raise ValueError(f"{cfg_path}: not a maze_learning sweep's config")
-  if smooth is not None:
-    cfg = {**cfg, "learning": {**cfg.get("learning", {}), "smooth": smooth}}
-  with np.load(agents_path) as f:
-    agents = {k: f[k] for k in f.files}
-  try:
-    layout = load_layout(cfg["env"]["maze"])
-    _, figures = draw_report(cfg, layout, out_dir, agents, steps_done, interrupted)
-  except KeyError as err:  # files of another version, or edited by hand
-    raise ValueError(f"{out_dir}: config.json or {agents_path.name} lacks {err}") from None
-  log(f"  redrew {out_dir}/ (summary.csv{', ' + ', '.join(figures) if figures else ''}) "
-      f"from {agents_path.name}")
-  return ["summary.csv", *figures]
-
-
-def summarize(cfg, per_run) -> tuple[list[dict], dict]:
-  """One row per configuration (means over its seeds) and its per-episode curves."""
-  cap = cfg["learning"]["max_episodes"]
-  rows, curves = [], {}
-  for i, run in enumerate(cfg["run"]):
-    d = per_run[i]
-    common = int(np.minimum(d["count"], cap).min())
-    length = d["length"][:, :common].astype(np.float64)
-    coll = d["collisions"][:, :common].astype(np.float64)
-    curves[run["label"]] = {"step length": length, "collisions": coll}
-    etas = (plots.eta_label(run["eta"]) if run["program"] == "sql" else
-            f"({plots.eta_label(run['eta_plus'])}, {plots.eta_label(run['eta_minus'])})")
-    nan = math.nan
-    per_seed = lambda x: x.mean(1) if common else np.full(len(x), nan)
-    tail = slice(common - max(1, common // 4), common)
-    rows.append({
-        "label": run["label"], "method": run["method"], "eta": etas,
-        "seeds": int(len(d["count"])), "episodes_mean": float(d["count"].mean()),
-        "episodes_plotted": common,
-        "step_length_mean": float(per_seed(length).mean()),
-        "step_length_seed_std": float(per_seed(length).std()),
-        "collisions_mean": float(per_seed(coll).mean()),
-        "collisions_seed_std": float(per_seed(coll).std()),
-        "collision_rate_per_step": float(coll.sum() / max(length.sum(), 1.0)),
-        "success_rate": float(d["success"][:, :common].mean()) if common else nan,
-        "return_mean": float(d["ret"][:, :common].mean()) if common else nan,
-        "step_length_last_quarter": float(length[:, tail].mean()) if common else nan,
-        "collisions_last_quarter": float(coll[:, tail].mean()) if common else nan,
-    })
-    if "updates" in d:
-      rows[-1].update(diagnostics(run, d, length, coll, common, tail))
-  return rows, curves
-
-
-def bootstrap_ci(per_seed: np.ndarray, level: float = 0.95, n: int = 10_000,
-                 seed: int = 0) -> tuple[float, float]:
-  """The `level` percentile-bootstrap interval of the mean of per-seed values (NaN if none)."""
-  x = np.asarray(per_seed, np.float64)
-  x = x[np.isfinite(x)]
-  if len(x) == 0:
-    return math.nan, math.nan
-  means = np.random.default_rng(seed).choice(x, (n, len(x))).mean(1)
-  lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
-  return float(lo), float(hi)
-
-
-def untrained_modules(method: str, updates: np.ndarray) -> np.ndarray:
-  """Per agent, whether a module its method uses made no gradient update. updates: [N, 2]."""
-  live = np.array([True, method not in ("sql", "dqn")])
-  return np.any((np.asarray(updates) == 0) & live, axis=1)
-
-
-def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
-  """A configuration's diagnostic columns: seed intervals, last-quarter success and bumps,
-  what each module trained on (updates, routed transitions) and how the agents acted."""
-  nan = math.nan
-  seed_len = length.mean(1) if common else np.full(len(length), nan)
-  seed_coll = coll.mean(1) if common else np.full(len(coll), nan)
-  bumps = d["bumps"][:, :common].astype(np.float64)
-  added = d["replay_added"].astype(np.float64)
-  maxpain = run["method"] not in ("sql", "dqn")
-  values = d["value_sum"] / np.maximum(d["value_n"][:, None, :], 1)  # [N, module, state]
-  steps = np.maximum(d["steps"].astype(np.float64), 1)
-  lo_l, hi_l = bootstrap_ci(seed_len)
-  lo_c, hi_c = bootstrap_ci(seed_coll)
-  untrained = untrained_modules(run["method"], d["updates"])
-  return {
-      "step_length_ci95": f"[{lo_l:.1f}, {hi_l:.1f}]",
-      "collisions_ci95": f"[{lo_c:.1f}, {hi_c:.1f}]",
-      "success_last_quarter": float(d["success"][:, tail].mean()) if common else nan,
-      "bumps_mean": float(bumps.mean()) if common else nan,
-      "bumps_last_quarter": float(bumps[:, tail].mean()) if common else nan,
-      "untrained_seeds": int(untrained.sum()),
-      "updates_plus_min": int(d["updates"][:, 0].min()),
-      "updates_minus_min": int(d["updates"][:, 1].min()) if maxpain else "",
-      "routed_negative_frac": (float((added[:, 1] / np.maximum(added.sum(1), 1)).mean())
-                               if run["method"] == "softdmp_sep" else ""),
-      "acting_plus_frac": float((d["acted_plus"] / steps).mean()) if maxpain else "",
-      "contact_state_frac": float((d["value_n"][:, 1] / np.maximum(
-          d["value_n"].sum(1), 1)).mean()),
-      "v_plus_free": float(values[:, 0, 0].mean()),
-      "v_plus_contact": float(values[:, 0, 1].mean()),
-      "v_minus_abs_free": float(values[:, 1, 0].mean()) if maxpain else "",
-      "v_minus_abs_contact": float(values[:, 1, 1].mean()) if maxpain else "",
-  }
-
-
-def best_per_method(rows: list[dict]) -> list[dict]:
-  """For each method, the configuration with the shortest average step length over learning
-  (the paper shows the best eta per method; ties broken by fewer collisions)."""
-  out = []
-  for method in METHOD_ORDER:
-    cand = [r for r in rows if r["method"] == method and not math.isnan(r["step_length_mean"])]
-    if cand:
-      out.append(min(cand, key=lambda r: (r["step_length_mean"], r["collisions_mean"])))
-  return out

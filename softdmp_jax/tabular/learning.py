@@ -34,14 +34,15 @@ import jax
 import jax.numpy as jnp
 
 from softdmp_jax import operators as ops
-from softdmp_jax.policies import HParams, behaviour_probs, module_update_mask, sample_action
 from softdmp_jax.options import OptionError, check_fields, one_of, option, positive_int
+from softdmp_jax.policies import (LEARNERS, HParams, behaviour_probs, module_update_mask,
+                                  sample_action)
 from softdmp_jax.random import counter_uniforms
 from softdmp_jax.tabular.mdp import TabularMDP
 
 TabularHParams = HParams  # the name the tabular code and its users know
 
-METHODS = ("sql", "softdmp_one", "softdmp_sep")
+METHODS = LEARNERS  # the tabular learner takes the learners by name (no dqn / dmp aliases)
 
 
 @dataclasses.dataclass(frozen=True)

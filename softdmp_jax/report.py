@@ -1,0 +1,278 @@
+"""Reports of the sweeps: summary tables, best-eta selection and figures, for the tabular
+learners (Fig 3) and the maze agents (Fig 7) alike.
+
+Training writes its records (`arrays.npz`, `agents.npz`); everything here reads them and
+writes `summary.csv` and the figures, so a finished or interrupted run can be redrawn
+without training (`redraw`, `softdmp redraw`).
+"""
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+
+import numpy as np
+
+from softdmp_jax import plots, results
+from softdmp_jax.envs.layout import load_layout
+from softdmp_jax.policies import is_maxpain
+
+# Methods in the order of the paper's legends; the first three carry an eta grid.
+METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
+# What a maze sweep records per agent and episode (agents.npz), and its diagnostics
+EPISODE_FIELDS = ("length", "collisions", "ret", "success", "bumps", "count")
+DIAG_FIELDS = ("updates", "acted_plus", "value_sum", "value_n")
+
+
+def eta_text(run: dict) -> str:
+  """A run's etas as the tables print them: "eta" for SQL/DQN, "(eta+, eta-)" otherwise."""
+  if not is_maxpain(run["method"]):
+    return plots.eta_label(run["eta"])
+  return f"({plots.eta_label(run['eta_plus'])}, {plots.eta_label(run['eta_minus'])})"
+
+
+def plotted_episodes(count: np.ndarray, cap: int) -> tuple[int, slice]:
+  """The episodes every seed of a configuration has (the curves' length) and the slice of
+  their last quarter (at least one episode)."""
+  common = int(np.minimum(count, cap).min())
+  return common, slice(common - max(1, common // 4), common)
+
+
+def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[list, list]:
+  """summary.csv and the figures of one maze sweep; returns (best rows, figure names)."""
+  learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
+  # files written before the diagnostics lack them: their summary keeps its old columns
+  fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added", "steps") if k in agents]
+  per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds] for k in fields}
+             for i in range(len(cfg["run"]))}
+  rows, curves = summarize(cfg, per_run)
+  results.save_csv(out_dir / "summary.csv", rows)
+  best = best_per_method(rows)
+  name = cfg["experiment"]["name"]
+  status = (f"INTERRUPTED at step {steps_done} of {learning['n_steps']}; " if interrupted
+            else "")
+  # a shipped sweep is named after its maze; a user's may train another name on it
+  where = name if name == layout.name else f"{name} ({layout.name})"
+  title = (f"{status}{seeds} seeds (mean, band ±1 std; moving average "
+           f"{learning['smooth']})")
+  figures = []
+  if best:
+    fig = plots.learning_curves({plots.method_label(r): curves[r["label"]] for r in best},
+                                learning["smooth"], f"{where}: best eta per method, {title}")
+    results.save_figure(out_dir / "learning_curves.png", fig)
+    plots.plt.close(fig)
+    with_seeds = [{**r, "seed_points": tuple(curves[r["label"]][k].mean(1) for k in
+                                             ("step length", "collisions"))}
+                  if curves[r["label"]]["step length"].shape[1] else r for r in best]
+    fig = plots.method_scatter(rows, with_seeds, f"{where}: {status}average over "
+                               f"learning, {seeds} seeds (diamonds: each seed of the best); lower left is better")
+    results.save_figure(out_dir / "scatter.png", fig)
+    plots.plt.close(fig)
+    figures = ["learning_curves.png", "scatter.png"]
+  return best, figures
+
+
+def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
+  """Redraw a maze sweep's summary.csv and figures from the files it wrote (config.json,
+  agents[.partial].npz, manifest[.partial].json), without training: to look again at a
+  finished or interrupted run, or with another moving-average window (`smooth`). The agents
+  and the manifest are left as they are. Returns the names of the files written."""
+  out_dir = pathlib.Path(out_dir)
+  for interrupted, stem in ((False, ""), (True, ".partial")):
+    agents_path, manifest_path = out_dir / f"agents{stem}.npz", out_dir / f"manifest{stem}.json"
+    if agents_path.is_file() and manifest_path.is_file():
+      break
+  else:
+    raise FileNotFoundError(f"{out_dir}: no agents.npz and manifest.json (nor their .partial "
+                            "versions): not the results folder of a maze sweep")
+  cfg_path = out_dir / "config.json"
+  if not cfg_path.is_file():
+    raise FileNotFoundError(f"{out_dir}: no config.json beside {agents_path.name}")
+  try:
+    cfg = json.loads(cfg_path.read_text())
+    steps_done = json.loads(manifest_path.read_text())["timing"]["steps_done"]
+  except (KeyError, TypeError, json.JSONDecodeError) as err:
+    raise ValueError(f"{out_dir}: {manifest_path.name} or config.json unreadable "
+                     f"({type(err).__name__}: {err})") from None
+  if not isinstance(cfg, dict) or cfg.get("experiment", {}).get("kind") != "maze_learning":
+    raise ValueError(f"{cfg_path}: not a maze_learning sweep's config")
+  if smooth is not None:
+    cfg = {**cfg, "learning": {**cfg.get("learning", {}), "smooth": smooth}}
+  with np.load(agents_path) as f:
+    agents = {k: f[k] for k in f.files}
+  try:
+    layout = load_layout(cfg["env"]["maze"])
+    _, figures = draw_report(cfg, layout, out_dir, agents, steps_done, interrupted)
+  except KeyError as err:  # files of another version, or edited by hand
+    raise ValueError(f"{out_dir}: config.json or {agents_path.name} lacks {err}") from None
+  log(f"  redrew {out_dir}/ (summary.csv{', ' + ', '.join(figures) if figures else ''}) "
+      f"from {agents_path.name}")
+  return ["summary.csv", *figures]
+
+
+def summarize(cfg, per_run) -> tuple[list[dict], dict]:
+  """One row per configuration (means over its seeds) and its per-episode curves."""
+  cap = cfg["learning"]["max_episodes"]
+  rows, curves = [], {}
+  for i, run in enumerate(cfg["run"]):
+    d = per_run[i]
+    common, tail = plotted_episodes(d["count"], cap)
+    length = d["length"][:, :common].astype(np.float64)
+    coll = d["collisions"][:, :common].astype(np.float64)
+    curves[run["label"]] = {"step length": length, "collisions": coll}
+    etas = eta_text(run)
+    nan = math.nan
+    per_seed = lambda x: x.mean(1) if common else np.full(len(x), nan)
+    rows.append({
+        "label": run["label"], "method": run["method"], "eta": etas,
+        "seeds": int(len(d["count"])), "episodes_mean": float(d["count"].mean()),
+        "episodes_plotted": common,
+        "step_length_mean": float(per_seed(length).mean()),
+        "step_length_seed_std": float(per_seed(length).std()),
+        "collisions_mean": float(per_seed(coll).mean()),
+        "collisions_seed_std": float(per_seed(coll).std()),
+        "collision_rate_per_step": float(coll.sum() / max(length.sum(), 1.0)),
+        "success_rate": float(d["success"][:, :common].mean()) if common else nan,
+        "return_mean": float(d["ret"][:, :common].mean()) if common else nan,
+        "step_length_last_quarter": float(length[:, tail].mean()) if common else nan,
+        "collisions_last_quarter": float(coll[:, tail].mean()) if common else nan,
+    })
+    if "updates" in d:
+      rows[-1].update(diagnostics(run, d, length, coll, common, tail))
+  return rows, curves
+
+
+def bootstrap_ci(per_seed: np.ndarray, level: float = 0.95, n: int = 10_000,
+                 seed: int = 0) -> tuple[float, float]:
+  """The `level` percentile-bootstrap interval of the mean of per-seed values (NaN if none)."""
+  x = np.asarray(per_seed, np.float64)
+  x = x[np.isfinite(x)]
+  if len(x) == 0:
+    return math.nan, math.nan
+  means = np.random.default_rng(seed).choice(x, (n, len(x))).mean(1)
+  lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+  return float(lo), float(hi)
+
+
+def untrained_modules(method: str, updates: np.ndarray) -> np.ndarray:
+  """Per agent, whether a module its method uses made no gradient update. updates: [N, 2]."""
+  live = np.array([True, is_maxpain(method)])
+  return np.any((np.asarray(updates) == 0) & live, axis=1)
+
+
+def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
+  """A configuration's diagnostic columns: seed intervals, last-quarter success and bumps,
+  what each module trained on (updates, routed transitions) and how the agents acted."""
+  nan = math.nan
+  seed_len = length.mean(1) if common else np.full(len(length), nan)
+  seed_coll = coll.mean(1) if common else np.full(len(coll), nan)
+  bumps = d["bumps"][:, :common].astype(np.float64)
+  added = d["replay_added"].astype(np.float64)
+  maxpain = is_maxpain(run["method"])
+  values = d["value_sum"] / np.maximum(d["value_n"][:, None, :], 1)  # [N, module, state]
+  steps = np.maximum(d["steps"].astype(np.float64), 1)
+  lo_l, hi_l = bootstrap_ci(seed_len)
+  lo_c, hi_c = bootstrap_ci(seed_coll)
+  untrained = untrained_modules(run["method"], d["updates"])
+  return {
+      "step_length_ci95": f"[{lo_l:.1f}, {hi_l:.1f}]",
+      "collisions_ci95": f"[{lo_c:.1f}, {hi_c:.1f}]",
+      "success_last_quarter": float(d["success"][:, tail].mean()) if common else nan,
+      "bumps_mean": float(bumps.mean()) if common else nan,
+      "bumps_last_quarter": float(bumps[:, tail].mean()) if common else nan,
+      "untrained_seeds": int(untrained.sum()),
+      "updates_plus_min": int(d["updates"][:, 0].min()),
+      "updates_minus_min": int(d["updates"][:, 1].min()) if maxpain else "",
+      "routed_negative_frac": (float((added[:, 1] / np.maximum(added.sum(1), 1)).mean())
+                               if run["method"] == "softdmp_sep" else ""),
+      "acting_plus_frac": float((d["acted_plus"] / steps).mean()) if maxpain else "",
+      "contact_state_frac": float((d["value_n"][:, 1] / np.maximum(
+          d["value_n"].sum(1), 1)).mean()),
+      "v_plus_free": float(values[:, 0, 0].mean()),
+      "v_plus_contact": float(values[:, 0, 1].mean()),
+      "v_minus_abs_free": float(values[:, 1, 0].mean()) if maxpain else "",
+      "v_minus_abs_contact": float(values[:, 1, 1].mean()) if maxpain else "",
+  }
+
+
+def best_per_method(rows: list[dict]) -> list[dict]:
+  """For each method, the configuration with the shortest average step length over learning
+  (the paper shows the best eta per method; ties broken by fewer collisions)."""
+  out = []
+  for method in METHOD_ORDER:
+    cand = [r for r in rows if r["method"] == method and not math.isnan(r["step_length_mean"])]
+    if cand:
+      out.append(min(cand, key=lambda r: (r["step_length_mean"], r["collisions_mean"])))
+  return out
+
+
+def tabular_report(cfg: dict, name: str, out_dir, per_run: dict) -> None:
+  """summary.csv, arrays.npz and learning_curves.png of a tabular learning sweep (Fig 3).
+  per_run: {run index: {"length", "ret", "success", "count"}, each [seeds, ...]}."""
+  learning = cfg["learning"]
+  seeds = learning["seeds"]
+  rows, curves = [], {}
+  for i, run in enumerate(cfg["run"]):
+    d = per_run[i]
+    common, tail = plotted_episodes(d["count"], learning["max_episodes"])
+    lengths, rets, succ = d["length"][:, :common], d["ret"][:, :common], d["success"][:, :common]
+    curves[run["label"]] = {"step length": lengths, "reward": rets}
+    nan = math.nan
+    rows.append({
+        "label": run["label"], "method": run["method"], "eta": eta_text(run), "seeds": seeds,
+        "episodes_mean": float(d["count"].mean()), "episodes_plotted": common,
+        "step_length_mean": float(lengths.mean()) if common else nan,
+        "reward_mean": float(rets.mean()) if common else nan,
+        "success_rate": float(succ.mean()) if common else nan,
+        "step_length_last_quarter": float(lengths[:, tail].mean()) if common else nan,
+        "reward_last_quarter": float(rets[:, tail].mean()) if common else nan,
+        "reward_last_quarter_seed_std": float(rets[:, tail].mean(1).std()) if common else nan,
+    })
+  results.save_csv(out_dir / "summary.csv", rows)
+  results.save_npz(out_dir / "arrays.npz", **{
+      f"run{i}_{k}": v for i, d in per_run.items() for k, v in d.items()})
+  fig = plots.learning_curves(curves, learning["smooth"],
+                              f"{name}: tabular learning, {seeds} seeds "
+                              f"(moving average {learning['smooth']}, band ±1 std)")
+  results.save_figure(out_dir / "learning_curves.png", fig)
+  plots.plt.close(fig)
+
+
+def qvi_report(cfg: dict, mdp, out_dir, etas: np.ndarray, res) -> tuple[list[dict], list[str]]:
+  """arrays.npz, summary.csv and the figures of a QVI sweep (Figs 1, 2, 5): the chain's
+  values per eta, or the grid's values and two-end policies at the extreme etas. Returns
+  (summary rows, figure names)."""
+  c = cfg["qvi"]
+  results.save_npz(out_dir / "arrays.npz", eta=etas, q=res.q, v=res.v,
+                   iterations=res.iterations, residual=res.residual,
+                   cells=np.asarray(mdp.cells), absorbing=np.asarray(mdp.absorbing))
+  start = int(mdp.start)
+  rows = [{"eta": plots.eta_label(float(e)), "gamma": c["gamma"], "iterations": int(res.iterations[i]),
+           "residual": float(res.residual[i]), "converged": bool(res.residual[i] <= c["tol"]),
+           "v_min": float(res.v[i].min()), "v_mean": float(res.v[i].mean()),
+           "v_max": float(res.v[i].max()), "v_start": float(res.v[i][start])}
+          for i, e in enumerate(etas)]
+  results.save_csv(out_dir / "summary.csv", rows)
+  figures = []
+  if cfg["mdp"]["kind"] == "chain":
+    fig = plots.chain_values(etas, res.v, f"{mdp.name}: V* of soft QVI (gamma={c['gamma']})")
+    figures.append(("chain_values.png", fig))
+  else:
+    lo, hi = int(np.argmin(etas)), int(np.argmax(etas))
+    name = lambda i: "max" if etas[i] == np.inf else "min" if etas[i] == -np.inf else (
+        f"eta={plots.eta_label(float(etas[i]))}")
+    fig = plots.grid_values(mdp, {f'"{name(hi)}" operator': res.v[hi],
+                                  f'"{name(lo)}" operator': res.v[lo]},
+                            f"{mdp.name}: V* (gamma={c['gamma']})")
+    figures.append(("grid_values.png", fig))
+    q_hi, q_lo = res.q[hi], res.q[lo]
+    panels = {f"(a) argmax Q^{name(hi)}": plots.tied_actions(q_hi, True),
+              f"(b) argmin Q^{name(hi)}": plots.tied_actions(q_hi, False),
+              f"(c) argmax Q^{name(lo)}": plots.tied_actions(q_lo, True),
+              f"(d) argmin Q^{name(lo)}": plots.tied_actions(q_lo, False)}
+    figures.append(("grid_policies.png", plots.grid_policies(
+        mdp, panels, f"{mdp.name}: two-end policies (black bar: stop)")))
+  for fname, fig in figures:
+    results.save_figure(out_dir / fname, fig)
+    plots.plt.close(fig)
+  return rows, [f for f, _ in figures]

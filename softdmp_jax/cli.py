@@ -52,18 +52,11 @@ def _cmd_sweep(args) -> int:
   from softdmp_jax.envs.layout import LayoutError
   from softdmp_jax.tabular.mdp import MazeFormatError
 
-  try:
+  try:  # prepare: every config and input checked, before anything compiles
     cfgs = [load_config(c, args.set or []) for c in args.config]
-    from softdmp_jax.sweeps import check_inputs
+    from softdmp_jax.sweeps import prepare
 
-    for cfg in cfgs:
-      check_inputs(cfg)  # a bad maze fails here, before anything compiles
-    if len(cfgs) > 1:
-      from softdmp_jax.deep.sweep import joint_problem
-
-      problem = joint_problem(cfgs)
-      if problem:
-        raise ConfigError(f"these sweeps cannot run as one program: {problem}")
+    plan = prepare(cfgs, args.out)
   except (ConfigError, MazeFormatError, LayoutError, FileNotFoundError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -72,19 +65,11 @@ def _cmd_sweep(args) -> int:
 
     print(json.dumps(cfgs[0] if len(cfgs) == 1 else cfgs, indent=2, default=str))
     return 0
-  import signal
-
   from softdmp_jax.checkpoint import CheckpointError
-  from softdmp_jax.sweeps import run_maze_sweeps, run_sweep
+  from softdmp_jax.sweeps import execute
 
-  def stop(signum, frame):  # SIGTERM (a scheduler, `timeout`): stop like Ctrl-C, keep results
-    raise KeyboardInterrupt
-
-  signal.signal(signal.SIGTERM, stop)
-  try:
-    kw = dict(progress=not args.no_progress, resume=args.resume)
-    outs = ([run_sweep(cfgs[0], args.out, **kw)] if len(cfgs) == 1 else
-            run_maze_sweeps(cfgs, args.out, **kw))
+  try:  # train and report
+    outs = execute(plan, progress=not args.no_progress, resume=args.resume)
   except KeyboardInterrupt:
     print("softdmp: interrupted", file=sys.stderr)
     return 130

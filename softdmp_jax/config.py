@@ -366,3 +366,35 @@ def _check_runs(where: str, runs) -> list[dict]:
   if dup:
     raise ConfigError(f"{where}: run labels must be unique; repeated: {dup[0]!r}")
   return out
+
+
+# Sweeps run jointly share one program and one checkpoint cadence: they must agree on every
+# [env] key but the maze, and on the [learning] keys of the program (DeepConfig's fields).
+JOINT_ENV_EXEMPT = ("maze",)
+
+
+def joint_problem(cfgs: list[dict]) -> str | None:
+  """Why these maze-learning configs cannot run as one program, or None if they can: they
+  must differ only in [env].maze, [experiment], [[run]] and per-agent hyperparameters
+  (alpha, gamma, epsilon, seeds, seed, smooth), and name different results folders."""
+  from softdmp_jax.deep.agent import DeepConfig
+
+  program = [f.name for f in settable(DeepConfig)] + ["checkpoint_every"]
+  first = cfgs[0]
+  names = [c["experiment"]["name"] for c in cfgs]
+  if len(set(names)) < len(names):
+    return f"two sweeps share the name {max(names, key=names.count)!r} (one results folder)"
+  for c in cfgs:
+    if c["experiment"]["kind"] != "maze_learning":
+      return f"{c['experiment']['name']} is a {c['experiment']['kind']} sweep; only " \
+             "maze_learning sweeps run jointly"
+  for c in cfgs[1:]:
+    for key in sorted(set(first["env"]) | set(c["env"])):
+      if key not in JOINT_ENV_EXEMPT and first["env"].get(key) != c["env"].get(key):
+        return (f"env.{key} differs ({names[0]}: {first['env'].get(key)!r}, "
+                f"{c['experiment']['name']}: {c['env'].get(key)!r}); one program needs one")
+    for key in program:
+      if first["learning"].get(key) != c["learning"].get(key):
+        return (f"learning.{key} differs ({names[0]}: {first['learning'].get(key)!r}, "
+                f"{c['experiment']['name']}: {c['learning'].get(key)!r}); one program needs one")
+  return None

@@ -1,6 +1,19 @@
-"""Run one validated sweep config (softdmp_jax.config) and write its results folder."""
+"""Run validated sweep configs (softdmp_jax.config), in three stages that each run once.
+
+- prepare: the configs checked together (several maze sweeps must fit one program), every
+  input they name loaded and checked (the MDP, or the maze layouts) and the results folders
+  named; a bad input fails here, with one message, before anything compiles.
+- train: the learners, chunk by chunk (QVI in one call): `_run_qvi`,
+  `_run_tabular_learning`, `deep.sweep.run_maze_learning`.
+- report: summaries and figures (softdmp_jax.report) into each `ResultsFolder`, then the
+  manifest once the run is complete.
+
+`execute(prepare(cfgs, "results"))` is what `softdmp sweep` runs; `run_sweep` and
+`run_maze_sweeps` are the same for one config and for several.
+"""
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import pathlib
 import time
@@ -12,9 +25,11 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from softdmp_jax import report, results
+from softdmp_jax.config import ConfigError, joint_problem, tabular_config
+from softdmp_jax.interrupts import sigterm_as_ctrl_c
 from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
 from softdmp_jax.policies import learner_of
-from softdmp_jax.config import tabular_config
+from softdmp_jax.results import ResultsFolder
 from softdmp_jax.tabular.learning import TabularHParams, make_train
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze
 from softdmp_jax.tabular.qvi import q_value_iteration
@@ -28,9 +43,8 @@ def build_mdp(cfg: dict) -> TabularMDP:
   return grid_maze(cfg["maze"], bump_reward=cfg["bump_reward"], goal_reward=cfg["goal_reward"])
 
 
-def check_inputs(cfg: dict):
-  """Load what a config names (the MDP, or the maze layout) so that a bad file fails with
-  its own message before anything compiles. Returns the MDP or the MazeLayout."""
+def load_task(cfg: dict):
+  """What a config names, loaded and checked: the MDP, or the maze's MazeLayout."""
   if cfg["experiment"]["kind"] == "maze_learning":
     from softdmp_jax.envs.layout import load_layout
 
@@ -38,67 +52,95 @@ def check_inputs(cfg: dict):
   return build_mdp(cfg["mdp"])
 
 
+@dataclasses.dataclass(frozen=True)
+class Plan:
+  """A checked sweep, ready to train: its configs (several only for maze sweeps run as one
+  program), what each one names (TabularMDP or MazeLayout), each one's results folder, and
+  the folder of the shared checkpoints (the config's own for one, results/A+B/ for a joint
+  run)."""
+
+  cfgs: list
+  tasks: list
+  folders: list
+  work: ResultsFolder
+
+  @property
+  def kind(self) -> str:
+    return self.cfgs[0]["experiment"]["kind"]
+
+
+def prepare(cfgs: list[dict], out_root: str | pathlib.Path = "results") -> Plan:
+  """Stage one: check the configs together and load their inputs. Raises ConfigError
+  (configs that cannot run as one program), MazeFormatError, LayoutError or
+  FileNotFoundError (an input they name), each with one message."""
+  cfgs = list(cfgs)
+  if not cfgs:
+    raise ConfigError("no sweep config given")
+  if len(cfgs) > 1:
+    problem = joint_problem(cfgs)
+    if problem:
+      raise ConfigError(f"these sweeps cannot run as one program: {problem}")
+  root = pathlib.Path(out_root)
+  folders = [ResultsFolder(root / c["experiment"]["name"]) for c in cfgs]
+  work = folders[0] if len(cfgs) == 1 else ResultsFolder(
+      root / "+".join(c["experiment"]["name"] for c in cfgs))
+  return Plan(cfgs, [load_task(c) for c in cfgs], folders, work)
+
+
+def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
+            ) -> list[pathlib.Path]:
+  """Stages two and three: train and report. Returns the results folders.
+
+  resume: a sweep that already finished with the same config is not run again; a maze
+  sweep continues from its newest checkpoint (tabular sweeps take seconds and rerun).
+  Interrupted (Ctrl-C, SIGTERM), it writes what it has (partial files, see deep.sweep)
+  and raises KeyboardInterrupt."""
+  paths = [f.path for f in plan.folders]
+  if resume and all(f.finished_with(c) for f, c in zip(plan.folders, plan.cfgs)):
+    log(f"{', '.join(map(str, paths))}: already finished with the same config; nothing to "
+        "resume")
+    return paths
+  if plan.kind != "maze_learning" and jax.process_index() != 0:
+    log(f"process {jax.process_index()}: {plan.kind} sweeps run whole on process 0")
+    return paths
+  started, t0 = dt.datetime.now(dt.timezone.utc), time.perf_counter()
+  for f, c in zip(plan.folders, plan.cfgs):
+    f.begin(c)
+  with sigterm_as_ctrl_c():
+    if plan.kind == "maze_learning":
+      from softdmp_jax.deep.sweep import run_maze_learning
+
+      extras, interrupted = run_maze_learning(plan.cfgs, plan.tasks, plan.folders, plan.work,
+                                              progress=progress, log=log, resume=resume)
+    else:
+      runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[plan.kind]
+      extras = [runner(plan.cfgs[0], plan.tasks[0], plan.folders[0].path, progress, log)]
+      interrupted = False
+  if interrupted:
+    raise KeyboardInterrupt
+  if extras is not None:  # process 0 writes the manifests
+    wall = time.perf_counter() - t0
+    for f, extra in zip(plan.folders, extras):
+      f.finish(started, wall, extra)
+  if plan.work not in plan.folders:  # a joint run's shared checkpoints
+    plan.work.clear_work()
+    (plan.work / "config.json").unlink(missing_ok=True)
+    if plan.work.path.is_dir() and not any(plan.work.path.iterdir()):
+      plan.work.path.rmdir()
+  return paths
+
+
 def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: bool = True,
               log=print, resume: bool = False) -> pathlib.Path:
-  """Run a resolved config; returns the results folder results/NAME/.
-
-  resume: a sweep that already finished with this config is not run again; a maze-learning
-  sweep continues from its newest checkpoint (tabular sweeps take seconds and rerun)."""
-  if cfg["experiment"]["kind"] == "maze_learning":
-    return run_maze_sweeps([cfg], out_root, progress, log, resume)[0]
-  out_dir = pathlib.Path(out_root) / cfg["experiment"]["name"]
-  task = check_inputs(cfg)
-  if resume and (out_dir / "manifest.json").is_file() and results.same_config(
-      out_dir / "config.json", cfg):
-    log(f"{out_dir}: already finished with this config; nothing to resume")
-    return out_dir
-  kind = cfg["experiment"]["kind"]
-  if jax.process_index() != 0:
-    log(f"process {jax.process_index()}: {kind} sweeps run whole on process 0")
-    return out_dir
-  started = dt.datetime.now(dt.timezone.utc)
-  t0 = time.perf_counter()
-  results.save_json(out_dir / "config.json", cfg)
-  (out_dir / "manifest.json").unlink(missing_ok=True)  # present only once this run finishes
-  runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[kind]
-  extra = runner(cfg, task, out_dir, progress, log)
-  results.save_json(out_dir / "manifest.json",
-                    results.manifest(started, time.perf_counter() - t0, extra))
-  return out_dir
+  """Run one resolved config; returns its results folder results/NAME/ (`execute`)."""
+  return execute(prepare([cfg], out_root), progress, log, resume)[0]
 
 
 def run_maze_sweeps(cfgs: list[dict], out_root: str | pathlib.Path = "results",
                     progress: bool = True, log=print, resume: bool = False) -> list[pathlib.Path]:
-  """Run one maze-learning config, or several as one batch of agents (`deep.sweep.
-  joint_problem` says which may), each robot in its own config's maze; every config gets the
-  results folder, summary, figures and manifest it would get alone. A joint run's shared
-  checkpoints live in results/NAME1+NAME2+.../ until it completes. Returns the folders."""
-  from softdmp_jax.deep.sweep import joint_problem, run_maze_learning
-
-  problem = joint_problem(cfgs) if len(cfgs) > 1 else None
-  if problem:
-    raise ValueError(f"these sweeps cannot run as one program: {problem}")
-  root = pathlib.Path(out_root)
-  out_dirs = [root / c["experiment"]["name"] for c in cfgs]
-  layouts = [check_inputs(c) for c in cfgs]
-  if resume and all((d / "manifest.json").is_file() and results.same_config(d / "config.json", c)
-                    for d, c in zip(out_dirs, cfgs)):
-    log(f"{', '.join(map(str, out_dirs))}: already finished with the same config; nothing to "
-        f"resume")
-    return out_dirs
-  work_dir = (out_dirs[0] if len(cfgs) == 1 else
-              root / "+".join(c["experiment"]["name"] for c in cfgs))
-  started = dt.datetime.now(dt.timezone.utc)
-  t0 = time.perf_counter()
-  for d, c in zip(out_dirs, cfgs):
-    results.save_json(d / "config.json", c)
-    (d / "manifest.json").unlink(missing_ok=True)  # present only once this run finishes
-  extras = run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume=resume)
-  if extras is not None:  # process 0 writes the manifests
-    wall = time.perf_counter() - t0
-    for d, extra in zip(out_dirs, extras):
-      results.save_json(d / "manifest.json", results.manifest(started, wall, extra))
-  return out_dirs
+  """Run one maze-learning config, or several as one batch of agents (each robot in its own
+  config's maze; every config gets the folder it would get alone). Returns the folders."""
+  return execute(prepare(cfgs, out_root), progress, log, resume)
 
 
 # ---------------------------------------------------------------- QVI (Figs 1, 2, 5)

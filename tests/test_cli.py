@@ -71,7 +71,7 @@ def test_joint_sweeps_must_share_one_program(tmp_path, capsys, configs, fragment
 
 
 def test_fig7_mazes_may_run_jointly():
-  from softdmp_jax.deep.sweep import joint_problem
+  from softdmp_jax.config import joint_problem
 
   cfgs = [load_config(m) for m in ("umaze", "tmaze", "three_room")]
   assert joint_problem(cfgs) is None  # three-room's own alpha is a per-agent leaf

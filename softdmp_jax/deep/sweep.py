@@ -9,14 +9,16 @@ batch costs little more than one maze's, and each sweep still gets its own resul
 When it finishes, or is interrupted (Ctrl-C, or SIGTERM from a batch scheduler or `timeout`;
 the running chunk finishes first), every agent's episodes so far go to
 agents.npz (agents.partial.npz if interrupted) and the summary and figures are drawn from
-them, so an interrupted run still shows what it learned.
+them (softdmp_jax.report), so an interrupted run still shows what it learned.
+
+The stages (softdmp_jax.sweeps): the plan has checked the configs and loaded the layouts;
+`build_grid` lays the agents out in one batch, `_train` trains them (or this process's
+share), `_report` writes each config's folder.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
-import shutil
-import signal
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -26,25 +28,22 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from softdmp_jax import distributed, results
-from softdmp_jax.config import deep_config, maze_options
-from softdmp_jax.report import DIAG_FIELDS, EPISODE_FIELDS, draw_report
 from softdmp_jax.checkpoint import SweepCheckpoints
+from softdmp_jax.config import deep_config, maze_options
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
+from softdmp_jax.deep.agent import DeepHParams, hparams_for, make_train, stack_hparams
 from softdmp_jax.envs.maze_env import make_env
-from softdmp_jax.options import settable
+from softdmp_jax.interrupts import StopAfterChunk
 from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
 from softdmp_jax.policies import is_maxpain
+from softdmp_jax.report import DIAG_FIELDS, EPISODE_FIELDS, draw_report
+from softdmp_jax.results import ResultsFolder
 
 def build_env(env_cfg: dict, mazes=None):
   """The env of a config's [env] section, with the transition's final observation on;
-  `mazes` (a list of names) makes one env of several mazes instead of [env].maze."""
+  `mazes` (names, or the MazeLayouts a plan has loaded) makes one env of them instead of
+  [env].maze."""
   return make_env(env_cfg["maze"] if mazes is None else mazes, **maze_options(env_cfg))
-
-
-# The [learning] keys that shape the compiled program (DeepConfig's fields), as opposed to the
-# per-agent hyperparameters (alpha, gamma, epsilon), which are traced leaves.
-PROGRAM_KEYS = tuple(f.name for f in settable(DeepConfig))
 
 
 def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) -> DeepHParams:
@@ -83,10 +82,66 @@ def _agent_arrays(state, n, labels) -> dict:
           **{k: get(getattr(state.diag, k)) for k in DIAG_FIELDS}}
 
 
-def _train(cfg, learning, env, hp, keys, labels, work_dir, progress, log, resume):
-  """Train one batch of agents (the grid, or this process's share of it) in chunks, with
-  checkpoints in work_dir/checkpoint (checked against `cfg`; `learning` is its section the
-  program follows). Returns (agent arrays, timing, interrupted)."""
+@dataclasses.dataclass(frozen=True)
+class Grid:
+  """Every agent of one or several maze sweeps, laid out as one batch for one program.
+
+  cfgs: the sweeps (a joint run has several; they share [env] but the maze, and the
+  program's [learning] keys: config.joint_problem); env: one env of their mazes; hp, keys,
+  labels: per agent, config after config, (run x seed) within one; parts: each config's
+  slice of the batch; identity: what the checkpoints are checked against."""
+
+  cfgs: list
+  env: object
+  hp: DeepHParams
+  keys: jax.Array
+  labels: np.ndarray
+  parts: list
+
+  @property
+  def learning(self) -> dict:
+    return self.cfgs[0]["learning"]
+
+  @property
+  def identity(self) -> dict:
+    return {"joint": self.cfgs} if len(self.cfgs) > 1 else self.cfgs[0]
+
+  @property
+  def name(self) -> str:
+    return "+".join(c["experiment"]["name"] for c in self.cfgs)
+
+
+def build_grid(cfgs: list[dict], layouts: list, log=print) -> Grid:
+  """The batch of agents of `cfgs` (checked: config.joint_problem), each config's robots in
+  its own maze (the layouts the plan loaded). Seed j uses the same key in every
+  configuration (common random numbers)."""
+  env = build_env(cfgs[0]["env"], layouts)
+  hps, keys, labels, parts, offset = [], [], [], [], 0
+  for i, c in enumerate(cfgs):
+    seeds, runs = c["learning"]["seeds"], c["run"]
+    root = jax.random.key(c["learning"]["seed"])
+    seed_keys = jax.vmap(lambda j: jax.random.fold_in(root, j))(jnp.arange(seeds))
+    hps.append(grid_hparams(runs, seeds, c["learning"], maze=i))
+    keys.append(jnp.tile(seed_keys, len(runs)))
+    labels.append(np.repeat([r["label"] for r in runs], seeds))
+    parts.append(slice(offset, offset + len(labels[-1])))
+    offset += len(labels[-1])
+    log(f"maze learning on {layouts[i].name}: {len(runs)} configurations x {seeds} seeds = "
+        f"{len(labels[-1])} agents")
+  if len(cfgs) > 1:
+    log(f"  the {len(cfgs)} mazes run as one batch of {offset} agents")
+  return Grid(cfgs, env, stack_hparams(hps), jnp.concatenate(keys), np.concatenate(labels),
+              parts)
+
+
+def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, log,
+           resume: bool):
+  """Train the agents `share` of the grid (all of it, or this process's share) in chunks,
+  with checkpoints in folder/checkpoint (checked against the grid's configs). Returns (agent
+  arrays, timing, interrupted)."""
+  learning, env = grid.learning, grid.env
+  hp, keys = jax.tree.map(lambda x: x[share], (grid.hp, grid.keys))
+  labels = grid.labels[share]
   n_dev = batch_mesh().size
   dcfg = deep_config(learning)
   trainer = make_train(env, dcfg)
@@ -108,7 +163,7 @@ def _train(cfg, learning, env, hp, keys, labels, work_dir, progress, log, resume
   mem = rb.nbytes(state.replay) / len(hp.epsilon)
   log(f"  compiled in {compile_s:.1f} s; replay {mem / 1e6:.1f} MB per agent")
   every = learning["checkpoint_every"]
-  ckpt = SweepCheckpoints(work_dir / "checkpoint", cfg)
+  ckpt = SweepCheckpoints(folder.checkpoints, grid.identity)
   start = 0
   if resume and ckpt.latest() is not None:
     start, state = ckpt.restore(state)
@@ -135,8 +190,9 @@ def _train(cfg, learning, env, hp, keys, labels, work_dir, progress, log, resume
           ckpt.save(c + 1, state)
           save_s += time.perf_counter() - t
         if stop.requested and c + 1 < dcfg.num_chunks:
-          raise KeyboardInterrupt
-  except KeyboardInterrupt:
+          interrupted = True
+          break
+  except KeyboardInterrupt:  # a second signal, or Ctrl-C outside the main thread's handler
     interrupted = True
     if state.t.is_deleted():  # a second signal stopped a chunk whose input it had donated
       log(f"  stopped inside a chunk: its episodes are lost; resume from the newest "
@@ -160,45 +216,11 @@ def _train(cfg, learning, env, hp, keys, labels, work_dir, progress, log, resume
   return _agent_arrays(state, n, labels), timing, interrupted
 
 
-class StopAfterChunk:
-  """While active, the first SIGINT or SIGTERM only sets `requested`: the chunk running on
-  the device finishes (it has donated its input state, so stopping inside it would lose the
-  grid) and the caller stops after it. A second signal interrupts at once. Outside the main
-  thread, where Python cannot take signals, it does nothing."""
-
-  SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-  def __init__(self, log=print):
-    self.log, self.requested, self._old = log, False, {}
-
-  def _handle(self, signum, frame):
-    if self.requested:
-      raise KeyboardInterrupt
-    self.requested = True
-    self.log(f"  {signal.Signals(signum).name}: stopping after this chunk (again to stop now)")
-
-  def __enter__(self):
-    if threading.current_thread() is threading.main_thread():
-      self._old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
-    return self
-
-  def __exit__(self, *exc):
-    for s, handler in self._old.items():
-      signal.signal(s, handler)
-    return False
-
-
-def _shard_dir(out_dir, process: int):
-  """Where process `process` of a multi-process sweep keeps its share."""
-  return out_dir / "shards" / f"process{process:03d}"
-
-
-def _load_shards(out_dir, count) -> tuple[dict, dict]:
+def _load_shards(work: ResultsFolder, count) -> tuple[dict, dict]:
   """The processes' agent arrays concatenated in process order, and their timings merged."""
-  parts = [np.load(_shard_dir(out_dir, i) / "agents.npz") for i in range(count)]
+  parts = [np.load(work.shard(i) / "agents.npz") for i in range(count)]
   agents = {k: np.concatenate([p[k] for p in parts]) for k in AGENT_FIELDS}
-  each = [json.loads((_shard_dir(out_dir, i) / "timing.json").read_text())
-          for i in range(count)]
+  each = [json.loads((work.shard(i) / "timing.json").read_text()) for i in range(count)]
   wall = max(t["run_s"] for t in each)
   timing = {"processes": count, "agents": sum(t["agents"] for t in each),
             "compile_s": max(t["compile_s"] for t in each), "run_s": wall,
@@ -211,122 +233,61 @@ def _load_shards(out_dir, count) -> tuple[dict, dict]:
   return agents, timing
 
 
-# Sweeps run jointly share one program and one checkpoint cadence: they must agree on every
-# [env] key but the maze, and on these [learning] keys.
-JOINT_ENV_EXEMPT = ("maze",)
-JOINT_LEARNING_KEYS = PROGRAM_KEYS + ("checkpoint_every",)
-
-
-def joint_problem(cfgs: list[dict]) -> str | None:
-  """Why these maze-learning configs cannot run as one program, or None if they can: they
-  must differ only in [env].maze, [experiment], [[run]] and per-agent hyperparameters
-  (alpha, gamma, epsilon, seeds, seed, smooth), and name different results folders."""
-  first = cfgs[0]
-  names = [c["experiment"]["name"] for c in cfgs]
-  if len(set(names)) < len(names):
-    return f"two sweeps share the name {max(names, key=names.count)!r} (one results folder)"
-  for c in cfgs:
-    if c["experiment"]["kind"] != "maze_learning":
-      return f"{c['experiment']['name']} is a {c['experiment']['kind']} sweep; only " \
-             "maze_learning sweeps run jointly"
-  for c in cfgs[1:]:
-    for key in sorted(set(first["env"]) | set(c["env"])):
-      if key not in JOINT_ENV_EXEMPT and first["env"].get(key) != c["env"].get(key):
-        return (f"env.{key} differs ({names[0]}: {first['env'].get(key)!r}, "
-                f"{c['experiment']['name']}: {c['env'].get(key)!r}); one program needs one")
-    for key in JOINT_LEARNING_KEYS:
-      if first["learning"].get(key) != c["learning"].get(key):
-        return (f"learning.{key} differs ({names[0]}: {first['learning'].get(key)!r}, "
-                f"{c['experiment']['name']}: {c['learning'].get(key)!r}); one program needs one")
-  return None
-
-
-def run_maze_learning(cfgs, layouts, out_dirs, work_dir, progress, log, resume: bool = False):
-  """Train the grids of `cfgs` (one or several maze-learning configs that `joint_problem`
-  accepts) as one batch of agents, and write each config's results to its out_dir.
-  work_dir holds checkpoints and shards (the out_dir itself for one config). Returns one
-  manifest extra per config (None on processes other than 0)."""
-  learning = cfgs[0]["learning"]
-  env = build_env(cfgs[0]["env"], [c["env"]["maze"] for c in cfgs] if len(cfgs) > 1 else None)
-  hps, keys, labels, parts, offset = [], [], [], [], 0
-  for i, c in enumerate(cfgs):
-    seeds, runs = c["learning"]["seeds"], c["run"]
-    root = jax.random.key(c["learning"]["seed"])
-    seed_keys = jax.vmap(lambda j: jax.random.fold_in(root, j))(
-        jnp.arange(seeds))  # seed j: the same key in every configuration
-    hps.append(grid_hparams(runs, seeds, c["learning"], maze=i))
-    keys.append(jnp.tile(seed_keys, len(runs)))
-    labels.append(np.repeat([r["label"] for r in runs], seeds))
-    parts.append(slice(offset, offset + len(labels[-1])))
-    offset += len(labels[-1])
-    log(f"maze learning on {layouts[i].name}: {len(runs)} configurations x {seeds} seeds = "
-        f"{len(labels[-1])} agents")
-  hp, keys, labels = stack_hparams(hps), jnp.concatenate(keys), np.concatenate(labels)
-  joint = len(cfgs) > 1
-  cfg = {"joint": cfgs} if joint else cfgs[0]  # what the checkpoints are checked against
-  if joint:
-    log(f"  the {len(cfgs)} mazes run as one batch of {len(labels)} agents")
-  total, procs, me = len(labels), jax.process_count(), jax.process_index()
+def run_maze_learning(cfgs, layouts, folders: list[ResultsFolder], work: ResultsFolder,
+                      *, progress: bool = True, log=print, resume: bool = False):
+  """Train the grids of `cfgs` (one, or several that config.joint_problem accepts) as one
+  batch of agents and write each config's report to its folder; `work` holds the shared
+  checkpoints and shards (the folder itself for one config). Returns (one manifest extra
+  per config, or None on processes other than 0; whether the run was interrupted)."""
+  grid = build_grid(cfgs, layouts, log)
+  procs, me = jax.process_count(), jax.process_index()
   if procs == 1:
-    agents, timing, interrupted = _train(cfg, learning, env, hp, keys, labels, work_dir,
-                                         progress, log, resume)
+    agents, timing, interrupted = _train(grid, slice(None), work, progress=progress, log=log,
+                                         resume=resume)
   else:  # this process's share of the grid, written under shards/; process 0 merges
-    part = distributed.share(total)
-    work = _shard_dir(work_dir, me)
-    log(f"  process {me} of {procs}: agents {part.start}-{part.stop - 1}")
-    finished = work / "timing.json"  # written last: the share is complete
-    if resume and finished.is_file() and results.same_config(work / "config.json", cfg):
-      log(f"  {work}: this share already finished; not rerun")
-      interrupted = False
+    share, mine = distributed.share(len(grid.labels)), work.shard(me)
+    log(f"  process {me} of {procs}: agents {share.start}-{share.stop - 1}")
+    finished = mine / "timing.json"  # written last: the share is complete
+    if resume and finished.is_file() and results.same_config(mine / "config.json",
+                                                             grid.identity):
+      log(f"  {mine.path}: this share already finished; not rerun")
     else:
-      sub = jax.tree.map(lambda x: x[part], (hp, keys))
-      agents, timing, interrupted = _train(cfg, learning, env, *sub, labels[part], work,
-                                           progress, log, resume)
-      if not interrupted:
-        results.save_npz(work / "agents.npz", **agents)
-        results.save_json(work / "config.json", cfg)
-        results.save_json(finished, timing)
-        shutil.rmtree(work / "checkpoint", ignore_errors=True)
-    if interrupted:
-      results.save_npz(work / "agents.partial.npz", **agents)
-      log(f"  process {me} interrupted at step {timing['steps_done']}; resume every process "
-          f"with --resume (newest checkpoint: chunk {timing['newest_checkpoint']})")
-      raise KeyboardInterrupt
-    distributed.barrier(f"softdmp-{'+'.join(c['experiment']['name'] for c in cfgs)}-shards")
+      agents, timing, interrupted = _train(grid, share, mine, progress=progress, log=log,
+                                           resume=resume)
+      if interrupted:
+        results.save_npz(mine / "agents.partial.npz", **agents)
+        log(f"  process {me} interrupted at step {timing['steps_done']}; resume every "
+            f"process with --resume (newest checkpoint: chunk {timing['newest_checkpoint']})")
+        return None, True
+      results.save_npz(mine / "agents.npz", **agents)
+      results.save_json(mine / "config.json", grid.identity)
+      results.save_json(finished, timing)
+      mine.clear_work()
+    distributed.barrier(f"softdmp-{grid.name}-shards")
     if me != 0:
-      return None
-    agents, timing = _load_shards(work_dir, procs)
+      return None, False
+    agents, timing = _load_shards(work, procs)
+    interrupted = False
     log(f"  merged the {procs} processes' shards: {timing['agents']} agents")
-  if joint:
+  if len(cfgs) > 1:
     timing = {**timing, "joint": [c["experiment"]["name"] for c in cfgs]}
-  extras = [_report(c, layouts[i], out_dirs[i], {k: v[parts[i]] for k, v in agents.items()},
+  extras = [_report(c, layouts[i], folders[i], {k: v[grid.parts[i]] for k, v in agents.items()},
                     timing, interrupted, log) for i, c in enumerate(cfgs)]
-  if interrupted:
-    raise KeyboardInterrupt
-  for d in {work_dir, *out_dirs}:
-    shutil.rmtree(d / "checkpoint", ignore_errors=True)  # the results are complete
-    shutil.rmtree(d / "shards", ignore_errors=True)
-  for d in out_dirs:
-    (d / "agents.partial.npz").unlink(missing_ok=True)
-    (d / "manifest.partial.json").unlink(missing_ok=True)
-  if joint:
-    (work_dir / "config.json").unlink(missing_ok=True)
-    if work_dir.is_dir() and not any(work_dir.iterdir()):
-      work_dir.rmdir()
-  return extras
+  return extras, interrupted
 
 
-def _report(cfg, layout, out_dir, agents, timing, interrupted, log) -> dict:
+def _report(cfg, layout, folder: ResultsFolder, agents, timing, interrupted, log) -> dict:
   """agents.npz, summary.csv and the figures from every agent's episodes."""
-  agents_name = "agents.partial.npz" if interrupted else "agents.npz"
-  results.save_npz(out_dir / agents_name, **agents)
-  best, figures = draw_report(cfg, layout, out_dir, agents, timing["steps_done"], interrupted)
-  log(f"  wrote {out_dir}/ (summary.csv, {', '.join([agents_name, *figures])})")
+  agents_name = f"agents{folder.stem(interrupted)}.npz"
+  results.save_npz(folder / agents_name, **agents)
+  best, figures = draw_report(cfg, layout, folder.path, agents, timing["steps_done"],
+                              interrupted)
+  log(f"  wrote {folder.path}/ (summary.csv, {', '.join([agents_name, *figures])})")
   extra = {"agent_steps": timing["agents"] * timing["steps_done"], "timing": timing,
            "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
            "figures": figures}
   if interrupted:
-    results.save_json(out_dir / "manifest.partial.json", extra)
+    folder.save_partial_manifest(extra)
     log(f"  resume with: softdmp sweep ... --resume (newest checkpoint: chunk "
         f"{timing['newest_checkpoint']})")
   return extra

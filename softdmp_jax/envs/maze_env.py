@@ -362,8 +362,8 @@ def make_env(maze="umaze", **options) -> MazeEnv:
   """A Turtlebot3 maze environment.
 
   Args:
-    maze: a name in mazes/ ("umaze", "tmaze", "three_room") or a path to a layout file; or a
-      list of them, for one env whose robots each live in one maze (`reset(key, maze_index)`).
+    maze: a name in mazes/ ("umaze", "tmaze", "three_room"), a path to a layout file or a
+      loaded MazeLayout; or a list of them, for one env whose robots each live in one maze (`reset(key, maze_index)`).
     **options: any field of MazeOptions (an unknown name is an error).
 
   Returns:
@@ -377,5 +377,6 @@ def make_env(maze="umaze", **options) -> MazeEnv:
   for k in ("angular_velocities", "image_size", "obs_keys"):
     if isinstance(options.get(k), list):
       options[k] = tuple(options[k])
-  names = [maze] if isinstance(maze, (str, os.PathLike)) else list(maze)
-  return MazeEnv([load_layout(m) for m in names], MazeOptions(**options))
+  names = [maze] if isinstance(maze, (str, os.PathLike, MazeLayout)) else list(maze)
+  return MazeEnv([m if isinstance(m, MazeLayout) else load_layout(m) for m in names],
+                 MazeOptions(**options))

@@ -132,6 +132,18 @@ class State:
   info: dict
 
 
+@flax.struct.dataclass
+class MazeGeometry:
+  """One robot's maze, chosen once per reset and step (`MazeEnv.geometry`) and passed to
+  the pure pieces: the MJX model with that maze's walls, the sensors' scene (walls, goal)
+  and the start pose."""
+
+  model: mjx.Model
+  scene: sensors.Scene
+  start: jax.Array
+  start_heading: jax.Array
+
+
 def _stacked_differences(models) -> dict:
   """{leaf index: the leaf of every model stacked} for the leaves where the models differ.
   Models of one structure only (scene_mjcf's n_walls): leaves of other shapes are an error.
@@ -179,8 +191,9 @@ class MazeEnv:
     # this process's device: in a multi-process run jax.devices()[0] may be another's
     put = lambda m: mjx.put_model(m, device=jax.local_devices()[0])
     self.mjx_model = put(self.mj_model)
-    self._geometry = (_stacked_differences([put(m) for m in self.mj_models])
-                      if len(layouts) > 1 else {})
+    # the leaves in which the mazes' models differ, stacked (none for one maze)
+    self._geometry = _stacked_differences(
+        [self.mjx_model, *(put(m) for m in self.mj_models[1:])])
     self.num_actions = len(options.angular_velocities)
     self.lidar_angles = np.linspace(0.0, 2 * np.pi, options.n_beams, endpoint=False,
                                     dtype=np.float32)
@@ -192,7 +205,7 @@ class MazeEnv:
                                  goal=jnp.asarray([l.goal for l in layouts], jnp.float32),
                                  goal_radius=GOAL_RADIUS, goal_height=GOAL_HEIGHT)
     self.scene = self._scenes.replace(walls=self._scenes.walls[0], goal=self._scenes.goal[0])
-    self._starts = jnp.asarray([l.start for l in layouts], jnp.float32)
+    self._starts = jnp.asarray([l.start for l in layouts], jnp.float32)  # [mazes, 2]
     self._headings = jnp.asarray([l.start_heading for l in layouts], jnp.float32)
     lidar_site = self.mj_model.site("lidar")
     cam_site = self.mj_model.site("camera")
@@ -208,20 +221,15 @@ class MazeEnv:
   def num_mazes(self) -> int:
     return len(self.layouts)
 
-  def maze_scene(self, maze) -> sensors.Scene:
-    """The sensors' scene of maze index `maze` (the only one of a one-maze env)."""
-    if self.num_mazes == 1:
-      return self.scene
-    return self._scenes.replace(walls=self._scenes.walls[maze], goal=self._scenes.goal[maze])
-
-  def maze_model(self, maze) -> mjx.Model:
-    """The MJX model of maze index `maze`: the shared model with that maze's geometry."""
-    if self.num_mazes == 1:
-      return self.mjx_model
+  def geometry(self, maze=0) -> MazeGeometry:
+    """The geometry of maze index `maze` (an int, traced or not): the shared MJX model with
+    that maze's differing leaves, its walls and goal, its start."""
     leaves, treedef = jax.tree.flatten(self.mjx_model)
-    for i, stacked in self._geometry.items():
+    for i, stacked in self._geometry.items():  # empty for one maze: the model as it is
       leaves[i] = stacked[maze]
-    return jax.tree.unflatten(treedef, leaves)
+    scene = self._scenes.replace(walls=self._scenes.walls[maze], goal=self._scenes.goal[maze])
+    return MazeGeometry(model=jax.tree.unflatten(treedef, leaves), scene=scene,
+                        start=self._starts[maze], start_heading=self._headings[maze])
 
   # ----------------------------------------------------------------- pieces
 
@@ -230,76 +238,82 @@ class MazeEnv:
     return jnp.stack([qpos[0] + c * offset[0] - s * offset[1],
                       qpos[1] + s * offset[0] + c * offset[1], offset[2]])
 
-  def lidar(self, qpos, key=None, maze=0):
-    """Ranges [n_beams] in [lidar_min, lidar_max]; Gaussian noise if configured."""
+  def _lidar(self, geo: MazeGeometry, qpos, key=None):
     o = self.options
-    raw = sensors.lidar_scan(self.maze_scene(maze), self._sensor_origin(qpos, self._lidar_offset),
+    raw = sensors.lidar_scan(geo.scene, self._sensor_origin(qpos, self._lidar_offset),
                              qpos[2], jnp.asarray(self.lidar_angles))
     if o.lidar_noise > 0 and key is not None:
       raw = raw + o.lidar_noise * jax.random.normal(key, raw.shape)
     return jnp.clip(raw, o.lidar_min, o.lidar_max)
 
-  def camera(self, qpos, maze=0):
-    """First-person RGB uint8 [H, W, 3] and depth [H, W]."""
+  def _camera(self, geo: MazeGeometry, qpos):
     h, w = self.options.image_size
-    return sensors.camera_image(self.maze_scene(maze),
-                                self._sensor_origin(qpos, self._camera_offset), qpos[2],
-                                self._camera_rays, h, w, COLORS)
+    return sensors.camera_image(geo.scene, self._sensor_origin(qpos, self._camera_offset),
+                                qpos[2], self._camera_rays, h, w, COLORS)
 
-  def wall_distance(self, qpos, maze=0) -> jax.Array:
-    """Signed distance from the chassis sphere to the nearest wall (< 0: touching)."""
-    b = self.maze_scene(maze).walls
+  def _wall_distance(self, geo: MazeGeometry, qpos) -> jax.Array:
+    b = geo.scene.walls
     dx = jnp.maximum(jnp.abs(qpos[0] - b[:, 0]) - b[:, 2], 0.0)
     dy = jnp.maximum(jnp.abs(qpos[1] - b[:, 1]) - b[:, 3], 0.0)
     return jnp.min(jnp.sqrt(dx * dx + dy * dy)) - ROBOT["collision_radius"]
 
-  def goal_distance(self, qpos, maze=0) -> jax.Array:
-    goal = self.maze_scene(maze).goal
-    return jnp.hypot(qpos[0] - goal[0], qpos[1] - goal[1])
+  def _goal_distance(self, geo: MazeGeometry, qpos) -> jax.Array:
+    return jnp.hypot(qpos[0] - geo.scene.goal[0], qpos[1] - geo.scene.goal[1])
 
-  def observe(self, data, key=None, maze=0) -> dict:
+  def lidar(self, qpos, key=None, maze=0):
+    """Ranges [n_beams] in [lidar_min, lidar_max]; Gaussian noise if configured."""
+    return self._lidar(self.geometry(maze), qpos, key)
+
+  def camera(self, qpos, maze=0):
+    """First-person RGB uint8 [H, W, 3] and depth [H, W]."""
+    return self._camera(self.geometry(maze), qpos)
+
+  def wall_distance(self, qpos, maze=0) -> jax.Array:
+    """Signed distance from the chassis sphere to the nearest wall (< 0: touching)."""
+    return self._wall_distance(self.geometry(maze), qpos)
+
+  def goal_distance(self, qpos, maze=0) -> jax.Array:
+    return self._goal_distance(self.geometry(maze), qpos)
+
+  def observe(self, geo: MazeGeometry, data, key=None) -> dict:
+    """The observations (options.obs_keys) of a robot in maze `geo` (`geometry`)."""
     qpos = data.qpos
     out = {}
     for k in self.options.obs_keys:
       if k == "lidar":
-        out[k] = self.lidar(qpos, key, maze)
+        out[k] = self._lidar(geo, qpos, key)
       elif k == "image":
-        out[k] = self.camera(qpos, maze)[0]
+        out[k] = self._camera(geo, qpos)[0]
       elif k == "pose":
         out[k] = jnp.stack([qpos[0], qpos[1], jnp.cos(qpos[2]), jnp.sin(qpos[2])])
       elif k == "goal":
-        goal = self.maze_scene(maze).goal
-        dx, dy = goal[0] - qpos[0], goal[1] - qpos[1]
+        dx, dy = geo.scene.goal[0] - qpos[0], geo.scene.goal[1] - qpos[1]
         bearing = jnp.arctan2(dy, dx) - qpos[2]
         out[k] = jnp.stack([jnp.hypot(dx, dy), jnp.cos(bearing), jnp.sin(bearing)])
     return out
 
-  def physics(self, data, action, maze=0):
-    """One control period: substeps of MJX, steering every substep to the action's
-    (v, omega). Returns (data, touched): touched if the chassis met a wall at any substep."""
+  def physics(self, geo: MazeGeometry, data, action):
+    """One control period in maze `geo`: substeps of MJX, steering every substep to the
+    action's (v, omega). Returns (data, touched): touched if the chassis met a wall at any
+    substep."""
     v, w = self._actions[action, 0], self._actions[action, 1]
-    model = self.maze_model(maze)
 
     def substep(d, _):
       th = d.qpos[2]
       d = d.replace(ctrl=jnp.stack([v * jnp.cos(th), v * jnp.sin(th), w]))
-      d = mjx.step(model, d)
-      return d, self.wall_distance(d.qpos, maze) < 0.0
+      d = mjx.step(geo.model, d)
+      return d, self._wall_distance(geo, d.qpos) < 0.0
 
     data, touched = jax.lax.scan(substep, data, None, length=self.options.substeps,
                                  unroll=self.options.substep_unroll)
     return data, jnp.any(touched)
 
-  def _start_qpos(self, key, maze=0):
+  def _start_qpos(self, geo: MazeGeometry, key):
     o = self.options
     k_xy, k_h = jax.random.split(key)
-    if self.num_mazes == 1:
-      start, start_heading = jnp.asarray(self.layout.start), self.layout.start_heading
-    else:
-      start, start_heading = self._starts[maze], self._headings[maze]
-    xy = start + jax.random.uniform(
+    xy = geo.start + jax.random.uniform(
         k_xy, (2,), minval=-o.start_noise_xy, maxval=o.start_noise_xy)
-    heading = start_heading + jax.random.uniform(
+    heading = geo.start_heading + jax.random.uniform(
         k_h, (), minval=-o.start_noise_heading, maxval=o.start_noise_heading)
     return jnp.stack([xy[0], xy[1], heading]).astype(jnp.float32)
 
@@ -309,10 +323,10 @@ class MazeEnv:
     """A robot at a random start of maze index `maze` (an int, traced or not; 0 in a one-maze
     env)."""
     k_start, k_obs, k_next = jax.random.split(key, 3)
-    model = self.maze_model(maze)
-    data = mjx.make_data(model)
-    data = mjx.forward(model, data.replace(qpos=self._start_qpos(k_start, maze)))
-    obs = self.observe(data, k_obs, maze)
+    geo = self.geometry(maze)
+    data = mjx.make_data(geo.model)
+    data = mjx.forward(geo.model, data.replace(qpos=self._start_qpos(geo, k_start)))
+    obs = self.observe(geo, data, k_obs)
     false = jnp.asarray(False)
     info = {"collision": false, "key": k_next, "episode_metrics": _zero_metrics(),
             "maze": jnp.asarray(maze, jnp.int32)}
@@ -329,8 +343,9 @@ class MazeEnv:
     o = self.options
     key, k_obs, k_reset = jax.random.split(state.info["key"], 3)
     maze = state.info["maze"]
-    reached_data, touched = self.physics(state.data, action, maze)
-    reached = self.goal_distance(reached_data.qpos, maze) < o.goal_reach
+    geo = self.geometry(maze)
+    reached_data, touched = self.physics(geo, state.data, action)
+    reached = self._goal_distance(geo, reached_data.qpos) < o.goal_reach
     reward = jnp.where(reached, o.goal_reward, jnp.where(touched, o.collision_reward, 0.0))
     steps = state.metrics["episode_length"] + 1
     truncated = (steps >= o.max_episode_steps) & ~reached
@@ -343,14 +358,14 @@ class MazeEnv:
     # mjx.step, which recomputes them from qpos before integrating; a fresh make_data + forward
     # per step cost more than the physics itself.
     data = reached_data.replace(
-        qpos=jnp.where(ended, self._start_qpos(k_reset, maze), reached_data.qpos),
+        qpos=jnp.where(ended, self._start_qpos(geo, k_reset), reached_data.qpos),
         qvel=jnp.where(ended, 0.0, reached_data.qvel),
         qacc_warmstart=jnp.where(ended, 0.0, reached_data.qacc_warmstart),
         time=jnp.where(ended, 0.0, reached_data.time))
-    obs = self.observe(data, k_obs, maze)
+    obs = self.observe(geo, data, k_obs)
     info = {"collision": touched, "key": key, "maze": maze}
     if o.final_obs:
-      info["final_obs"] = self.observe(reached_data, k_obs, maze)
+      info["final_obs"] = self.observe(geo, reached_data, k_obs)
     new_metrics = jax.tree.map(lambda m, z: jnp.where(ended, z, m), metrics,
                                _zero_metrics())
     info["episode_metrics"] = metrics  # this episode up to and including this step

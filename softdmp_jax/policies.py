@@ -131,6 +131,15 @@ def sample_action(probs: jax.Array, epsilon, u_explore, u_policy) -> jax.Array:
   return jnp.clip(a, 0, n - 1).astype(jnp.int32)
 
 
+def module_rewards(learner, r: jax.Array) -> jax.Array:
+  """The reward each module learns, [2, ...] ([softDMP] Section IV.A): SQL (R, 0), the
+  MaxPain learners (r+, r-) = (max(R, 0), min(R, 0)). learner: static or traced; a one-module
+  learner takes the first row."""
+  r_plus, r_minus = ops.split_reward(r)
+  single = jnp.asarray(learner_index(learner)) == 0
+  return jnp.stack([jnp.where(single, r, r_plus), jnp.where(single, 0.0, r_minus)])
+
+
 def module_update_mask(learner, q_s: jax.Array, a, hp, u_disc):
   """Which modules learn from this transition (softDMP-sep: which buffer it goes to), [M, ...]
   in {0, 1}: all for sql and softdmp_one; for softdmp_sep the negative one with probability

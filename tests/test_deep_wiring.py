@@ -149,3 +149,28 @@ def test_untrained_modules_are_found():
   updates = np.array([[10, 0], [10, 3], [0, 0]])
   np.testing.assert_array_equal(untrained_modules("softdmp_sep", updates), [True, False, True])
   np.testing.assert_array_equal(untrained_modules("sql", updates), [False, False, True])
+
+
+def test_policies_take_the_learner_static_or_traced():
+  """behaviour_probs, module_update_mask and module_rewards give the same answer for a
+  learner named statically and for its index traced under jit and vmap (policies.LEARNERS)."""
+  from softdmp_jax.policies import (LEARNERS, HParams, learner_of, module_rewards,
+                                    module_update_mask)
+
+  q = jax.random.normal(jax.random.key(3), (2, 5, 7))  # [M, A, agents]
+  hp = HParams.maxpain(jnp.full(7, 2.0), jnp.full(7, -3.0))
+  hp = hp.replace(eta=hp.eta.T, alpha=hp.alpha.T, gamma=hp.gamma.T)  # module axis first
+  a, u = jnp.arange(7) % 5, jnp.linspace(0.05, 0.95, 7)
+  r = jnp.linspace(-1.0, 1.0, 7)
+  traced = jax.jit(lambda i: (behaviour_probs(i, q, hp), module_update_mask(i, q, a, hp, u),
+                              module_rewards(i, r)))
+  for i, name in enumerate(LEARNERS):
+    static = (behaviour_probs(name, q, hp), module_update_mask(name, q, a, hp, u),
+              module_rewards(name, r))
+    for x, y in zip(static, traced(jnp.int32(i))):
+      np.testing.assert_allclose(x, y, rtol=1e-6, err_msg=name)
+  routed = module_update_mask("softdmp_sep", q, a, hp, u)
+  assert set(np.unique(routed)) <= {0.0, 1.0} and (routed.sum(0) == 1).all()
+  assert [learner_of(m) for m in ("dqn", "dmp")] == ["sql", "softdmp_one"]
+  with pytest.raises(ValueError, match="unknown method"):
+    learner_of("ddqn")

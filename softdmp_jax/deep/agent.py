@@ -52,9 +52,10 @@ from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.networks import CONVS, FusionQNet, resolve_conv
 from softdmp_jax.options import (check_fields, each, nonneg_int, one_of, option, positive,
                                  positive_int, require)
+from softdmp_jax.episodes import file_episodes
 from softdmp_jax.policies import (BEHAVIOURS, FIXED_ETAS, HParams, acting_etas,
                                   acts_from_plus, behaviour_probs, learner_index, learner_of,
-                                  module_update_mask, sample_action)
+                                  module_rewards, module_update_mask, sample_action)
 
 OPTIMIZERS = ("sgd", "adam", "rmsprop")
 
@@ -193,14 +194,6 @@ class DeepTrainer(NamedTuple):
   learn: Callable  # one agent's minibatch update (unbatched)
 
 
-def module_rewards(learner, r: jax.Array) -> jax.Array:
-  """The reward each module learns: [2, ...]. SQL (learner 0): (R, 0); MaxPain: (r+, r-) =
-  (max(R, 0), min(R, 0))."""
-  r_plus, r_minus = ops.split_reward(r)
-  single = jnp.asarray(learner_index(learner)) == 0
-  return jnp.stack([jnp.where(single, r, r_plus), jnp.where(single, 0.0, r_minus)])
-
-
 def td_loss(apply_fn, params, target_params, batch: dict, r, eta, gamma, huber_delta):
   """Huber TD loss of one module on one minibatch ([softDMP] Eq. of Section III with the
   deep target network): y = r + gamma (1 - terminal) MM_eta Q_target(s', .).
@@ -290,15 +283,10 @@ def make_train(env, config: DeepConfig) -> DeepTrainer:
     was_touching = agent.env.info["collision"] & (agent.env.metrics["episode_length"] > 0)
     ep_bumps = agent.ep_bumps + (nxt.info["collision"] & ~was_touching).astype(jnp.int32)
     ended = nxt.done | nxt.truncated
-    ep, m = agent.episodes, nxt.info["episode_metrics"]
-    slot = jnp.where(ended, ep.count, config.max_episodes)
-    episodes = Episodes(
-        length=ep.length.at[slot].set(m["episode_length"], mode="drop"),
-        collisions=ep.collisions.at[slot].set(m["collisions"], mode="drop"),
-        ret=ep.ret.at[slot].set(ep_return, mode="drop"),
-        success=ep.success.at[slot].set(m["success"], mode="drop"),
-        bumps=ep.bumps.at[slot].set(ep_bumps, mode="drop"),
-        count=ep.count + ended.astype(jnp.int32))
+    m = nxt.info["episode_metrics"]
+    episodes = file_episodes(agent.episodes, ended, length=m["episode_length"],
+                             collisions=m["collisions"], ret=ep_return, success=m["success"],
+                             bumps=ep_bumps)
     values = jnp.stack([ops.mellowmax(q[0], hp.eta[0]), jnp.abs(ops.mellowmax(q[1], hp.eta[1]))])
     contact = was_touching.astype(jnp.int32)  # the state acted in
     d = agent.diag

@@ -35,14 +35,13 @@ import jax.numpy as jnp
 
 from softdmp_jax import operators as ops
 from softdmp_jax.options import OptionError, check_fields, one_of, option, positive_int
-from softdmp_jax.policies import (LEARNERS, HParams, behaviour_probs, module_update_mask,
-                                  sample_action)
+from softdmp_jax.episodes import file_episodes
+from softdmp_jax.policies import (LEARNERS, HParams, behaviour_probs, module_rewards,
+                                  module_update_mask, sample_action)
 from softdmp_jax.random import counter_uniforms
 from softdmp_jax.tabular.mdp import TabularMDP
 
 TabularHParams = HParams  # the name the tabular code and its users know
-
-METHODS = LEARNERS  # the tabular learner takes the learners by name (no dqn / dmp aliases)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +50,8 @@ class TabularConfig:
   TabularHParams. Each field carries its check and help (softdmp_jax.options); the sweep
   configs' [learning] section takes the settable ones (the method is each [[run]]'s)."""
 
-  method: str = option("sql", "the learner", one_of(*METHODS), toml=False)
+  method: str = option("sql", "the learner (policies.LEARNERS; a config's dqn and dmp run "
+                       "sql and softdmp_one)", one_of(*LEARNERS), toml=False)
   n_steps: int = option(30_000, "agent steps per run", positive_int)
   chunk_steps: int = option(1_000, "steps per compiled chunk", positive_int)
   max_episode_steps: int = option(200, "truncation length", positive_int)
@@ -59,9 +59,9 @@ class TabularConfig:
                              positive_int)
 
   def __post_init__(self):
-    if self.method not in METHODS:
+    if self.method not in LEARNERS:
       raise OptionError(("method",), f"unknown tabular method {self.method!r}; choose one of "
-                        f"{METHODS}")
+                        f"{LEARNERS}")
     check_fields(self)
 
   @property
@@ -165,7 +165,7 @@ def make_train(mdp: TabularMDP, config: TabularConfig) -> TabularTrainer:
     q_s = jnp.moveaxis(q[agents, s], 0, -1)  # [M, A, N]
     a = sample_action(behaviour_probs(method, q_s, hp), hp.epsilon, u[0], u[1])
     s2, r, terminal = env_step(s, a, u[3])
-    r_m = r[None] if method == "sql" else jnp.stack(ops.split_reward(r))
+    r_m = module_rewards(method, r)[:n_m]
     discount = hp.gamma * (1.0 - terminal.astype(jnp.float32))
     q_next = jnp.moveaxis(q[agents, s2], 0, -1)
     y = ops.soft_q_target(r_m, discount, q_next, hp.eta, axis=1)  # [M, N]
@@ -179,21 +179,14 @@ def make_train(mdp: TabularMDP, config: TabularConfig) -> TabularTrainer:
              jnp.where(done, 0.0, ep_ret))
     return carry, out
 
-  def file_episodes(rec: EpisodeRecords, done, length, ret, success) -> EpisodeRecords:
-    """One agent's finished episodes of a chunk ([T] each), filed with one scatter."""
-    slot = jnp.where(done, rec.count + jnp.cumsum(done) - 1, config.max_episodes)
-    return EpisodeRecords(  # out-of-range slots (not done, or over capacity) are dropped
-        length=rec.length.at[slot].set(length, mode="drop"),
-        ret=rec.ret.at[slot].set(ret, mode="drop"),
-        success=rec.success.at[slot].set(success, mode="drop"),
-        count=rec.count + jnp.sum(done, dtype=jnp.int32))
-
   def chunk(state: TabularState, hp: TabularHParams) -> TabularState:
     next_key, u = jax.vmap(lambda k: chunk_uniforms(k, config.chunk_steps))(state.key)
     carry = (state.q, state.s, state.ep_len, state.ep_ret)
     (q, s, ep_len, ep_ret), outs = jax.lax.scan(
         lambda c, x: step(hp, c, x), carry, jnp.transpose(u, (1, 2, 0)))
-    records = jax.vmap(file_episodes)(state.records, *(o.T for o in outs))
+    done, length, ret, success = (o.T for o in outs)  # one agent's chunk: [T] each
+    records = jax.vmap(lambda r, d, l, g, s: file_episodes(r, d, length=l, ret=g, success=s))(
+        state.records, done, length, ret, success)
     return TabularState(q=q, s=s, ep_len=ep_len, ep_ret=ep_ret,
                         steps=state.steps + config.chunk_steps, key=next_key,
                         records=records)

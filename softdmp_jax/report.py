@@ -64,8 +64,9 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
     with_seeds = [{**r, "seed_points": tuple(curves[r["label"]][k].mean(1) for k in
                                              ("step length", "collisions"))}
                   if curves[r["label"]]["step length"].shape[1] else r for r in best]
-    fig = plots.method_scatter(rows, with_seeds, f"{where}: {status}average over "
-                               f"learning, {seeds} seeds (diamonds: each seed of the best); lower left is better")
+    fig = plots.method_scatter(rows, with_seeds, f"{where}: {status}average over learning, "
+                               f"{seeds} seeds (diamonds: each seed of the best); lower left "
+                               "is better")
     results.save_figure(out_dir / "scatter.png", fig)
     plots.plt.close(fig)
     figures = ["learning_curves.png", "scatter.png"]
@@ -247,7 +248,8 @@ def qvi_report(cfg: dict, mdp, out_dir, etas: np.ndarray, res) -> tuple[list[dic
                    iterations=res.iterations, residual=res.residual,
                    cells=np.asarray(mdp.cells), absorbing=np.asarray(mdp.absorbing))
   start = int(mdp.start)
-  rows = [{"eta": plots.eta_label(float(e)), "gamma": c["gamma"], "iterations": int(res.iterations[i]),
+  rows = [{"eta": plots.eta_label(float(e)), "gamma": c["gamma"],
+           "iterations": int(res.iterations[i]),
            "residual": float(res.residual[i]), "converged": bool(res.residual[i] <= c["tol"]),
            "v_min": float(res.v[i].min()), "v_mean": float(res.v[i].mean()),
            "v_max": float(res.v[i].max()), "v_start": float(res.v[i][start])}

@@ -174,3 +174,57 @@ def test_policies_take_the_learner_static_or_traced():
   assert [learner_of(m) for m in ("dqn", "dmp")] == ["sql", "softdmp_one"]
   with pytest.raises(ValueError, match="unknown method"):
     learner_of("ddqn")
+
+
+def test_one_hot_linear_deep_learner_reaches_exact_qvi():
+  """End to end (issue 17): the deep learner, with a one-hot linear "network" on a small grid
+  world (envs.grid_env), replay buffers and minibatches, drives every method's modules to
+  exact soft QVI of the reward each learns: SQL at eta 2 and -2, DQN (max), DMP's Q+ (max) and
+  Q- (min), softDMP-one and -sep at (1, -1). The behaviour is uniform (epsilon 1), so every
+  (state, action) is visited; the dynamics are deterministic, so the TD targets are exact and
+  the fixed point is QVI's. Seen: errors <= 1e-4 after 50,000 steps (3e-3 after 30,000)."""
+  from softdmp_jax.envs.grid_env import GridEnv, OneHotLinearQ
+  from softdmp_jax.tabular.mdp import grid_maze
+  from softdmp_jax.tabular.qvi import q_value_iteration
+
+  mdp = grid_maze("S...#\n.#...\n...#G\n.....\n", bump_reward=-0.1, goal_reward=1.0)
+  env = GridEnv(mdp, max_episode_steps=100)
+  cfg = DeepConfig(n_steps=50_000, chunk_steps=50_000, buffer_size=64, batch_size=8,
+                   min_replay=8, target_every=1, explore_steps=1, max_episodes=10)
+  trainer = make_train(env, cfg, network=OneHotLinearQ(env.num_actions))
+  one = lambda x: jnp.full(1, x)
+  rates = dict(alpha=0.5, alpha_minus=0.5, gamma=0.9, gamma_plus=0.9, gamma_minus=0.9,
+               epsilon=1.0)
+  plus = mdp.replace(rewards=jnp.maximum(mdp.rewards, 0.0))
+  minus = mdp.replace(rewards=jnp.minimum(mdp.rewards, 0.0))
+  qvi = lambda m, eta: np.asarray(q_value_iteration(m, eta, 0.9, tol=1e-7).q)
+  runs = [("sql", dict(eta=one(2.0)), [qvi(mdp, 2.0)]),
+          ("sql", dict(eta=one(-2.0)), [qvi(mdp, -2.0)]),
+          ("dqn", dict(eta=one(0.0)), [qvi(mdp, INF)]),
+          ("dmp", dict(eta_plus=one(0.0), eta_minus=one(0.0)), [qvi(plus, INF), qvi(minus, -INF)]),
+          ("softdmp_one", dict(eta_plus=one(1.0), eta_minus=one(-1.0)),
+           [qvi(plus, 1.0), qvi(minus, -1.0)]),
+          ("softdmp_sep", dict(eta_plus=one(1.0), eta_minus=one(-1.0)),
+           [qvi(plus, 1.0), qvi(minus, -1.0)])]
+  hp = stack_hparams([hparams_for(m, **etas, **rates) for m, etas, _ in runs])
+  state = jax.jit(trainer.train)(jax.random.split(jax.random.key(0), len(runs)), hp)
+  tables = np.asarray(state.params["params"]["Dense_0"]["kernel"])  # [agent, module, S, A]
+  free = ~np.asarray(mdp.absorbing)  # the goal's row is never acted from
+  for (method, _, refs), table, updates in zip(runs, tables, np.asarray(state.diag.updates)):
+    for m, ref in enumerate(refs):
+      assert updates[m] > 30_000, (method, m, updates)
+      np.testing.assert_allclose(table[m][free], ref[free], atol=1e-3, err_msg=f"{method} {m}")
+  assert (np.asarray(state.replay.added)[-1] > 0).all()  # sep routed to both buffers
+
+
+def test_huber_gradient_is_exact_for_any_delta():
+  """The TD loss's Huber gradient is the error in the quadratic branch and delta sign(e)
+  beyond, for any delta (optax.huber_loss's float32 gradient is 25% off at delta 1e6)."""
+  from softdmp_jax.deep.agent import huber
+
+  e = jnp.asarray([-0.3, -0.1, 0.05, 2.0, -5.0])
+  for delta in (1.0, 1e3, 1e6):
+    grad = jax.grad(lambda x: huber(x, delta).sum())(e)
+    expect = np.where(np.abs(e) <= delta, e, delta * np.sign(e))
+    np.testing.assert_allclose(grad, expect, rtol=1e-6)
+  np.testing.assert_allclose(huber(e, 1.0), [0.045, 0.005, 0.00125, 1.5, 4.5], rtol=1e-6)

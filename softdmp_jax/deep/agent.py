@@ -65,9 +65,9 @@ class DeepHParams:
   """One agent's hyperparameters, all traced (a batch of agents: a leading axis on each).
 
   eta, alpha, gamma: [2], modules [Q+, Q-] (SQL: [Q, unused]). epsilon: final exploration
-  probability. learner: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (policies.LEARNERS). maze: int32, the
-  index of the agent's maze in an env of several (`make_env([...])`; 0 in a one-maze env), so
-  one program can train on several mazes at once. behaviour: int32, the acting reading
+  probability. learner: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (policies.LEARNERS).
+  maze: int32, the index of the agent's maze in an env of several (`make_env([...])`; 0 in a
+  one-maze env), so one program can train on several mazes at once. behaviour: int32, the acting reading
   (index into policies.BEHAVIOURS); tau0, tau_k: the "boltzmann" reading's temperature
   schedule tau_i = tau0 / (1 + i tau_k) over the agent's episodes i.
   """
@@ -213,7 +213,17 @@ def td_loss(apply_fn, params, target_params, batch: dict, r, eta, gamma, huber_d
   discount = gamma * (1.0 - batch["terminal"].astype(q.dtype))
   q_next = apply_fn(target_params, batch["next_obs"])
   y = jax.lax.stop_gradient(ops.soft_q_target(r, discount, q_next, eta, axis=-1))
-  return jnp.mean(optax.huber_loss(q_sa, y, delta=huber_delta))
+  return jnp.mean(huber(q_sa - y, huber_delta))
+
+
+def huber(error: jax.Array, delta) -> jax.Array:
+  """The Huber loss: 0.5 e^2 for |e| <= delta, delta (|e| - delta / 2) beyond, with the
+  gradient e (resp. delta sign(e)) exact in each branch. (optax.huber_loss computes it as
+  0.5 min(|e|, d)^2 + d (|e| - min(|e|, d)), whose float32 gradient is off by 1e-4 of e at
+  d = 1000 and by 25% at d = 1e6: a large delta, meant as the squared loss, got wrong
+  updates.)"""
+  abs_e = jnp.abs(error)
+  return jnp.where(abs_e <= delta, 0.5 * error * error, delta * (abs_e - 0.5 * delta))
 
 
 def exploration(t, epsilon_final, explore_steps: int):
@@ -222,17 +232,21 @@ def exploration(t, epsilon_final, explore_steps: int):
   return 1.0 + frac * (epsilon_final - 1.0)
 
 
-def make_train(env, config: DeepConfig) -> DeepTrainer:
+def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
   """Build the training functions on one env (PureJaxRL style).
 
   `env` must be made with final_obs=True (the transition's s' at an episode end is the
-  state the action reached, not the next episode's start).
+  state the action reached, not the next episode's start). network: a flax module from one
+  observation to Q [num_actions]; default the paper's camera + lidar FusionQNet (config's
+  conv_features, hidden, conv). Any other, such as `envs.grid_env.OneHotLinearQ` on a grid
+  world, trains the same way.
   """
   if not env.options.final_obs:
     raise ValueError("make_train needs an env made with final_obs=True")
-  net = FusionQNet(num_actions=env.num_actions, lidar_scale=env.options.lidar_max,
-                   conv_features=tuple(config.conv_features), hidden=config.hidden,
-                   conv=resolve_conv(config.conv))
+  net = network if network is not None else FusionQNet(
+      num_actions=env.num_actions, lidar_scale=env.options.lidar_max,
+      conv_features=tuple(config.conv_features), hidden=config.hidden,
+      conv=resolve_conv(config.conv))
   direction = {"sgd": optax.identity, "adam": optax.scale_by_adam,
                "rmsprop": optax.scale_by_rms}[config.optimizer]()
   tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)

@@ -179,9 +179,9 @@ def scene_mjcf(layout: MazeLayout, timestep: float | None = None,
 
   timestep, iterations, ls_iterations, tolerance: the physics step and solver; None leaves
   MuJoCo's own default. The project's values live in `maze_env.MazeOptions`, which passes
-  them all. ls_iterations caps the constraint solver's line search (MuJoCo's default is 50). In float32
-  MJX the line search can run to the cap without meeting its tolerance, and under `vmap`
-  every robot waits for the slowest. At 20, MJX's trajectories equal those at 50 to float32
+  them all. ls_iterations caps the constraint solver's line search (MuJoCo's default is 50).
+  In float32 MJX the line search can run to the cap without meeting its tolerance, and
+  under `vmap` every robot waits for the slowest. At 20, MJX's trajectories equal those at 50 to float32
   rounding (3e-6 over 320 wall-pressing steps; tests/test_maze_env.py); at 10 they drift to
   twice the distance from MuJoCo's float64 C engine (5.6e-3 rad against 2.9e-3). The C
   engine converges within 10 either way.

@@ -378,7 +378,8 @@ def make_env(maze="umaze", **options) -> MazeEnv:
 
   Args:
     maze: a name in mazes/ ("umaze", "tmaze", "three_room"), a path to a layout file or a
-      loaded MazeLayout; or a list of them, for one env whose robots each live in one maze (`reset(key, maze_index)`).
+      loaded MazeLayout; or a list of them, for one env whose robots each live in one maze
+      (`reset(key, maze_index)`).
     **options: any field of MazeOptions (an unknown name is an error).
 
   Returns:

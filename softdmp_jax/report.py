@@ -39,7 +39,8 @@ def plotted_episodes(count: np.ndarray, cap: int) -> tuple[int, slice]:
 
 
 def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[list, list]:
-  """summary.csv and the figures of one maze sweep; returns (best rows, figure names)."""
+  """summary.csv, claims.csv (the paper's claims: `claims`) and the figures of one maze
+  sweep; returns (best rows, names of the files besides summary.csv)."""
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   # files written before the diagnostics lack them: their summary keeps its old columns
   fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added", "steps") if k in agents]
@@ -47,6 +48,9 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
              for i in range(len(cfg["run"]))}
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
+  verdicts = claims(cfg, per_run, rows, layout.name)
+  if verdicts:
+    results.save_csv(out_dir / "claims.csv", verdicts)
   best = best_per_method(rows)
   name = cfg["experiment"]["name"]
   status = (f"INTERRUPTED at step {steps_done} of {learning['n_steps']}; " if interrupted
@@ -70,7 +74,7 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
     results.save_figure(out_dir / "scatter.png", fig)
     plots.plt.close(fig)
     figures = ["learning_curves.png", "scatter.png"]
-  return best, figures
+  return best, figures + (["claims.csv"] if verdicts else [])
 
 
 def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
@@ -278,3 +282,164 @@ def qvi_report(cfg: dict, mdp, out_dir, etas: np.ndarray, res) -> tuple[list[dic
     results.save_figure(out_dir / fname, fig)
     plots.plt.close(fig)
   return rows, [f for f, _ in figures]
+
+
+# ------------------------------------------------------------- the paper's claims (Fig 7)
+
+# The paper's best eta per method and maze ([softDMP] Section V.C); a MaxPain grid point is
+# (eta, -eta).
+PAPER_BEST_ETA = {
+    "sql": {"umaze": "0", "tmaze": "0", "three_room": "0"},
+    "softdmp_sep": {"umaze": "(1000, -1000)", "tmaze": "(100, -100)",
+                    "three_room": "(1000, -1000)"},
+    "softdmp_one": {"umaze": "(1000, -1000)", "tmaze": "(10, -10)", "three_room": "(10, -10)"},
+}
+METRICS = ("length", "collisions")  # episode length (steps) and collisions, lower is better
+# what a verdict needs before it counts (docs/reproduction.md)
+MIN_SEEDS, MIN_SUCCESS = 10, 0.8
+
+
+def difference_ci(a: np.ndarray, b: np.ndarray, level: float = 0.95, n: int = 10_000,
+                  seed: int = 0) -> tuple[float, float, float]:
+  """mean(a) - mean(b) of two sets of per-seed values and its percentile-bootstrap interval
+  (seeds resampled within each set). NaN if either set is empty."""
+  a, b = (np.asarray(x, np.float64) for x in (a, b))
+  a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+  if not len(a) or not len(b):
+    return math.nan, math.nan, math.nan
+  rng = np.random.default_rng(seed)
+  diffs = rng.choice(a, (n, len(a))).mean(1) - rng.choice(b, (n, len(b))).mean(1)
+  lo, hi = np.quantile(diffs, [(1 - level) / 2, (1 + level) / 2])
+  return float(a.mean() - b.mean()), float(lo), float(hi)
+
+
+def compare(a: np.ndarray, b: np.ndarray) -> dict:
+  """Whether a is lower than b (both metrics are "lower is better"): "better" if the 95%
+  interval of mean(a) - mean(b) lies below 0, "worse" if above, else "tie"."""
+  diff, lo, hi = difference_ci(a, b)
+  outcome = ("better" if hi < 0 else "worse" if lo > 0 else "tie") if math.isfinite(diff) \
+      else "no data"
+  return {"difference": diff, "ci95": f"[{lo:.2f}, {hi:.2f}]", "outcome": outcome}
+
+
+def _verdict(outcomes: list[str], need: int | None = None) -> str:
+  """supported: every comparison (or `need` of them) better; contradicted: as many worse;
+  mixed: some of each; else inconclusive."""
+  need = len(outcomes) if need is None else need
+  better, worse = outcomes.count("better"), outcomes.count("worse")
+  if better >= need and not worse:
+    return "supported"
+  if worse >= need:
+    return "contradicted"
+  return "mixed" if better and worse else "inconclusive"
+
+
+def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
+  """A verdict for each of the paper's Fig 7 claims on one maze, from per-seed averages over
+  learning, with every comparison it rests on (a 95% bootstrap interval of the difference).
+
+  The claims: (1) SQL and the softDMPs (each at its best eta) beat DQN and DMP on step length
+  and collisions; (2) softDMP-sep beats softDMP-one at most etas; (3) the best eta per method
+  is the paper's; (4) SQL at eta = 0 avoids collisions well (better than DQN, no worse than
+  any other SQL eta). Each row says whether its evidence is `final` or `provisional` (fewer
+  than MIN_SEEDS seeds, an agent with a module that never trained, or a best method below
+  MIN_SUCCESS success over the last quarter of its episodes)."""
+  cap = cfg["learning"]["max_episodes"]
+  seeds_of, success_of = {}, {}
+  for i, run in enumerate(cfg["run"]):
+    d = per_run[i]
+    common, tail = plotted_episodes(d["count"], cap)
+    seeds_of[run["label"]] = {
+        field: (d[field][:, :common].astype(np.float64).mean(1) if common else
+                np.full(len(d["count"]), np.nan)) for field in METRICS}
+    success_of[run["label"]] = float(d["success"][:, tail].mean()) if common else math.nan
+  by_label = {r["label"]: r for r in rows}
+  best = {r["method"]: r for r in best_per_method(rows)}
+  out = []
+
+  def add(claim, comparison, a, b, metric):
+    res = compare(seeds_of[a["label"]][metric], seeds_of[b["label"]][metric])
+    out.append({"maze": maze, "claim": claim, "comparison": comparison, "metric": metric,
+                "a": a["label"], "b": b["label"], **res})
+    return res["outcome"]
+
+  def verdict_row(claim, text, outcomes, need=None, involved=()):
+    out.append({"maze": maze, "claim": claim, "comparison": "VERDICT", "metric": "",
+                "a": "", "b": "", "difference": "", "ci95": "",
+                "outcome": _verdict(outcomes, need) if outcomes else "no data",
+                "evidence": evidence(involved), "detail": text})
+
+  def evidence(labels) -> str:
+    notes = []
+    seeds = min((by_label[x]["seeds"] for x in labels), default=0)
+    if seeds < MIN_SEEDS:
+      notes.append(f"{seeds} seeds (< {MIN_SEEDS})")
+    if any("untrained_seeds" not in by_label[x] for x in labels):
+      notes.append("module training not recorded (agents.npz without diagnostics)")
+    untrained = sum(int(by_label[x].get("untrained_seeds") or 0) for x in labels)
+    if untrained:
+      notes.append(f"{untrained} agents with an untrained module")
+    top = max((success_of[x] for x in labels if math.isfinite(success_of[x])), default=math.nan)
+    if not top >= MIN_SUCCESS:
+      notes.append(f"best last-quarter success {top:.2f} (< {MIN_SUCCESS})")
+    return "final" if not notes else "provisional: " + "; ".join(notes)
+
+  # (1) SQL and the softDMPs beat DQN and DMP
+  outcomes, involved = [], []
+  for m in ("sql", "softdmp_one", "softdmp_sep"):
+    for base in ("dqn", "dmp"):
+      if m in best and base in best:
+        involved += [best[m]["label"], best[base]["label"]]
+        for metric in METRICS:
+          outcomes.append(add(1, f"{m} best vs {base}", best[m], best[base], metric))
+  verdict_row(1, "SQL, softDMP-one and softDMP-sep (best eta each) have shorter episodes and "
+              "fewer collisions than DQN and DMP", outcomes, involved=set(involved))
+  # (2) sep beats one at the same eta
+  ones = {r["eta"]: r for r in rows if r["method"] == "softdmp_one"}
+  per_eta, involved = [], []
+  for r in rows:
+    if r["method"] == "softdmp_sep" and r["eta"] in ones:
+      involved += [r["label"], ones[r["eta"]]["label"]]
+      both = [add(2, f"sep vs one at eta {r['eta']}", r, ones[r["eta"]], metric)
+              for metric in METRICS]
+      per_eta.append("better" if both == ["better"] * 2 else
+                     "worse" if "worse" in both and "better" not in both else "tie")
+  verdict_row(2, "softDMP-sep beats softDMP-one on both metrics at most etas "
+              f"({per_eta.count('better')} of {len(per_eta)} etas better, "
+              f"{per_eta.count('worse')} worse)", per_eta, need=len(per_eta) // 2 + 1,
+              involved=set(involved))
+  # (3) the best eta per method
+  for m, paper in PAPER_BEST_ETA.items():
+    if m not in best or maze not in paper:
+      continue
+    ours = best[m]
+    theirs = next((r for r in rows if r["method"] == m and r["eta"] == paper[maze]), None)
+    if theirs is None:
+      continue
+    same = ours["label"] == theirs["label"]
+    outcome = "supported" if same else add(3, f"{m}: our best vs the paper's eta", ours,
+                                           theirs, "length")
+    verdict = "supported" if same else ("contradicted" if outcome == "better" else
+                                        "inconclusive")
+    out.append({"maze": maze, "claim": 3, "comparison": "VERDICT", "metric": "length",
+                "a": ours["label"], "b": theirs["label"], "difference": "", "ci95": "",
+                "outcome": verdict, "evidence": evidence({ours["label"], theirs["label"]}),
+                "detail": f"{m}: best eta here {ours['eta']}, the paper's {paper[maze]}"})
+  # (4) SQL at eta 0 avoids collisions
+  zero = next((r for r in rows if r["method"] == "sql" and r["eta"] == "0"), None)
+  if zero is not None and "dqn" in best:
+    vs_dqn = add(4, "sql eta=0 vs dqn", zero, best["dqn"], "collisions")
+    others = [add(4, f"sql eta=0 vs sql eta={r['eta']}", zero, r, "collisions")
+              for r in rows if r["method"] == "sql" and r is not zero]
+    outcome = ("contradicted" if vs_dqn == "worse" or "worse" in others else
+               "supported" if vs_dqn == "better" else "inconclusive")
+    out.append({"maze": maze, "claim": 4, "comparison": "VERDICT", "metric": "collisions",
+                "a": zero["label"], "b": "", "difference": "", "ci95": "", "outcome": outcome,
+                "evidence": evidence({zero["label"], best["dqn"]["label"]}),
+                "detail": "SQL at eta = 0 collides less than DQN and no more than any other "
+                          f"SQL eta (vs DQN: {vs_dqn}; vs other etas: "
+                          f"{others.count('better')} better, {others.count('worse')} worse)"})
+  for row in out:
+    row.setdefault("evidence", "")
+    row.setdefault("detail", "")
+  return out

@@ -222,3 +222,31 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
   assert cli.main(["keys", "maze_learning"]) == 0
   out = capsys.readouterr().out
   assert "conv_features" in out and "goal_reach" in out and "[[run]]" in out
+
+
+def test_claims_get_verdicts_with_their_evidence(tmp_path):
+  """claims.csv: each of the paper's Fig 7 claims gets a verdict per maze from bootstrap
+  intervals of per-seed differences, and says why the evidence is provisional."""
+  from softdmp_jax.report import _verdict, compare
+
+  rng = np.random.default_rng(0)
+  low, high = rng.normal(100, 5, 12), rng.normal(200, 5, 12)
+  assert compare(low, high)["outcome"] == "better"
+  assert compare(high, low)["outcome"] == "worse"
+  assert compare(low, low + rng.normal(0, 5, 12))["outcome"] == "tie"
+  assert _verdict(["better", "better"]) == "supported"
+  assert _verdict(["better", "tie"]) == "inconclusive"
+  assert _verdict(["better", "worse"]) == "mixed"
+  assert _verdict(["worse", "worse", "tie"], need=2) == "contradicted"
+  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  shutil.copytree(committed, tmp_path / "tmaze")
+  assert cli.main(["redraw", str(tmp_path / "tmaze")]) == 0
+  rows = list(csv.DictReader(open(tmp_path / "tmaze" / "claims.csv")))
+  verdicts = [r for r in rows if r["comparison"] == "VERDICT"]
+  assert sorted({r["claim"] for r in verdicts}) == ["1", "2", "3", "4"]
+  assert all(r["evidence"].startswith("provisional: 5 seeds") for r in verdicts)
+  assert all(r["outcome"] in ("supported", "contradicted", "mixed", "inconclusive")
+             for r in verdicts)
+  sql0 = next(r for r in verdicts if r["claim"] == "4")
+  assert sql0["outcome"] == "contradicted"  # eta = 0 is a random walk: it collides more
+  assert len(rows) > len(verdicts)  # every comparison is listed beside its verdict

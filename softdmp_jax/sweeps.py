@@ -118,11 +118,12 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
       interrupted = False
   if interrupted:
     raise KeyboardInterrupt
-  if extras is not None:  # process 0 writes the manifests
-    wall = time.perf_counter() - t0
-    for f, extra in zip(plan.folders, extras):
-      f.finish(started, wall, extra)
-  if plan.work not in plan.folders:  # a joint run's shared checkpoints
+  if extras is None:  # another process of a multi-process run: process 0 finishes it
+    return paths
+  wall = time.perf_counter() - t0
+  for f, extra in zip(plan.folders, extras):
+    f.finish(started, wall, extra)
+  if plan.work not in plan.folders:  # a joint run's shared checkpoints and shards
     plan.work.clear_work()
     (plan.work / "config.json").unlink(missing_ok=True)
     if plan.work.path.is_dir() and not any(plan.work.path.iterdir()):

@@ -67,8 +67,8 @@ class DeepHParams:
   eta, alpha, gamma: [2], modules [Q+, Q-] (SQL: [Q, unused]). epsilon: final exploration
   probability. learner: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (policies.LEARNERS).
   maze: int32, the index of the agent's maze in an env of several (`make_env([...])`; 0 in a
-  one-maze env), so one program can train on several mazes at once. behaviour: int32, the acting reading
-  (index into policies.BEHAVIOURS); tau0, tau_k: the "boltzmann" reading's temperature
+  one-maze env), so one program can train on several mazes at once. behaviour: int32, the
+  acting reading (index into policies.BEHAVIOURS); tau0, tau_k: the "boltzmann" reading's temperature
   schedule tau_i = tau0 / (1 + i tau_k) over the agent's episodes i.
   """
 

@@ -2,19 +2,20 @@
 observations, so that the deep agents (`deep.agent.make_train`) can be checked against exact
 QVI and the tabular learner on a task whose answer is known (tests/test_deep_wiring.py).
 
-It has the maze env's interface (`reset(key, maze)`, `step(state, action)`, auto-reset by
-`where`, `info["final_obs"]`, `info["collision"]` and the episode metrics), with a bump (a
-negative reward) in the role of a wall contact.
+It has the maze env's interface and state (`maze_env.State`, with the MDP state index as its
+`data`; `reset(key, maze)`, `step(state, action)`, auto-reset by `where`, `info["final_obs"]`,
+`info["collision"]` and the episode metrics), with a bump (a negative reward) in the role of
+a wall contact.
 """
 from __future__ import annotations
 
 import dataclasses
 
 import flax.linen as nn
-import flax.struct
 import jax
 import jax.numpy as jnp
 
+from softdmp_jax.envs.maze_env import State, zero_metrics
 from softdmp_jax.tabular.mdp import TabularMDP
 
 
@@ -24,19 +25,6 @@ class GridOptions:
 
   max_episode_steps: int = 200
   final_obs: bool = True
-
-
-@flax.struct.dataclass
-class GridState:
-  """The maze env's State fields; `s` is the MDP state."""
-
-  s: jax.Array
-  obs: dict
-  reward: jax.Array
-  done: jax.Array
-  truncated: jax.Array
-  metrics: dict
-  info: dict
 
 
 class GridEnv:
@@ -54,22 +42,17 @@ class GridEnv:
   def _obs(self, s) -> dict:
     return {"state": jax.nn.one_hot(s, self.mdp.num_states, dtype=jnp.float32)}
 
-  @staticmethod
-  def _zero_metrics() -> dict:
-    return {"episode_length": jnp.int32(0), "collisions": jnp.int32(0),
-            "success": jnp.asarray(False)}
-
-  def reset(self, key, maze=0) -> GridState:
+  def reset(self, key, maze=0) -> State:
     s = jnp.asarray(self.mdp.start, jnp.int32)
     obs = self._obs(s)
     info = {"collision": jnp.asarray(False), "key": key, "maze": jnp.asarray(maze, jnp.int32),
-            "episode_metrics": self._zero_metrics(), "final_obs": obs}
-    return GridState(s=s, obs=obs, reward=jnp.float32(0), done=jnp.asarray(False),
-                     truncated=jnp.asarray(False), metrics=self._zero_metrics(), info=info)
+            "episode_metrics": zero_metrics(), "final_obs": obs}
+    return State(data=s, obs=obs, reward=jnp.float32(0), done=jnp.asarray(False),
+                 truncated=jnp.asarray(False), metrics=zero_metrics(), info=info)
 
-  def step(self, state: GridState, action) -> GridState:
-    s2 = self.mdp.next_state[state.s, action]
-    reward = self._r_sa[state.s, action]
+  def step(self, state: State, action) -> State:
+    s2 = self.mdp.next_state[state.data, action]
+    reward = self._r_sa[state.data, action]
     reached = self.mdp.absorbing[s2]
     bump = reward < 0
     steps = state.metrics["episode_length"] + 1
@@ -81,11 +64,11 @@ class GridEnv:
     s_next = jnp.where(ended, jnp.asarray(self.mdp.start, jnp.int32), s2)
     info = {"collision": bump, "key": state.info["key"], "maze": state.info["maze"],
             "episode_metrics": metrics, "final_obs": self._obs(s2)}
-    zero = self._zero_metrics()
-    return GridState(s=s_next, obs=self._obs(s_next), reward=reward.astype(jnp.float32),
-                     done=reached, truncated=truncated,
-                     metrics=jax.tree.map(lambda m, z: jnp.where(ended, z, m), metrics, zero),
-                     info=info)
+    return State(data=s_next, obs=self._obs(s_next), reward=reward.astype(jnp.float32),
+                 done=reached, truncated=truncated,
+                 metrics=jax.tree.map(lambda m, z: jnp.where(ended, z, m), metrics,
+                                      zero_metrics()),
+                 info=info)
 
 
 class OneHotLinearQ(nn.Module):

@@ -116,14 +116,15 @@ class MazeOptions:
 
 @flax.struct.dataclass
 class State:
-  """data: the mjx.Data; obs: dict of observations; reward, done (reached the goal: absorbing),
+  """data: the simulator's state (the mjx.Data; envs.grid_env keeps its MDP state index
+  here); obs: dict of observations; reward, done (reached the goal: absorbing),
   truncated (hit max_episode_steps) of the last step; metrics: the current episode so far
   (episode_length, collisions, success; zeros after an auto-reset); info: collision (this
   step touched a wall), key, maze (the layout's index), episode_metrics (the episode the
   last step belonged to, so its final values on the step that ends it), final_obs (if
   enabled)."""
 
-  data: mjx.Data
+  data: mjx.Data | jax.Array
   obs: dict
   reward: jax.Array
   done: jax.Array
@@ -160,7 +161,8 @@ def _stacked_differences(models) -> dict:
   return out
 
 
-def _zero_metrics() -> dict:
+def zero_metrics() -> dict:
+  """An episode's metrics before its first step."""
   return {"episode_length": jnp.asarray(0, jnp.int32), "collisions": jnp.asarray(0, jnp.int32),
           "success": jnp.asarray(False)}
 
@@ -328,12 +330,12 @@ class MazeEnv:
     data = mjx.forward(geo.model, data.replace(qpos=self._start_qpos(geo, k_start)))
     obs = self.observe(geo, data, k_obs)
     false = jnp.asarray(False)
-    info = {"collision": false, "key": k_next, "episode_metrics": _zero_metrics(),
+    info = {"collision": false, "key": k_next, "episode_metrics": zero_metrics(),
             "maze": jnp.asarray(maze, jnp.int32)}
     if self.options.final_obs:
       info["final_obs"] = obs
     return State(data=data, obs=obs, reward=jnp.asarray(0.0, jnp.float32), done=false,
-                 truncated=false, metrics=_zero_metrics(), info=info)
+                 truncated=false, metrics=zero_metrics(), info=info)
 
   def step(self, state: State, action) -> State:
     """Apply `action` (an int in [0, num_actions)) for one control period. When the episode
@@ -367,7 +369,7 @@ class MazeEnv:
     if o.final_obs:
       info["final_obs"] = self.observe(geo, reached_data, k_obs)
     new_metrics = jax.tree.map(lambda m, z: jnp.where(ended, z, m), metrics,
-                               _zero_metrics())
+                               zero_metrics())
     info["episode_metrics"] = metrics  # this episode up to and including this step
     return State(data=data, obs=obs, reward=reward.astype(jnp.float32), done=reached,
                  truncated=truncated, metrics=new_metrics, info=info)

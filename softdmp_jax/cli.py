@@ -105,7 +105,7 @@ def _cmd_bench(args) -> int:
       print(f"softdmp: --{name.replace('_', '-')} must be a positive integer, got {value}",
             file=sys.stderr)
       return 2
-  for name in ("batches", "ls_iterations"):  # flags that take several values
+  for name in ("batches", "ls_iterations", "robots"):  # flags that take several values
     values = getattr(args, name)
     if values is not None and None not in values and min(values) < 1:
       print(f"softdmp: --{name.replace('_', '-')} must be positive integers, got {values}",
@@ -218,6 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "the others its baselines (envs.maze_env.SOLVERS)")
   sp.add_argument("--ls-iterations", nargs="+", type=int, default=[None],
                   help="agents: physics line-search caps to time (MuJoCo's default: 50)")
+  sp.add_argument("--robots", nargs="+", type=int, default=[1],
+                  help="agents: robots per agent to time (learning.robots; 1 is the paper's)")
   sp.add_argument("--breakdown", action="store_true",
                   help="agents: also time the parts of a step (physics, act, learn) apart")
   sp.add_argument("--profile", default=None, metavar="DIR",

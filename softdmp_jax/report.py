@@ -57,7 +57,9 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
             else "")
   # a shipped sweep is named after its maze; a user's may train another name on it
   where = name if name == layout.name else f"{name} ({layout.name})"
-  title = (f"{status}{seeds} seeds (mean, band ±1 std; moving average "
+  robots = learning.get("robots", 1)  # older configs predate robots per agent
+  per_agent = f"{robots} robots per agent, " if robots > 1 else ""
+  title = (f"{status}{per_agent}{seeds} seeds (mean, band ±1 std; moving average "
            f"{learning['smooth']})")
   figures = []
   if best:

@@ -1,6 +1,7 @@
 """Deep agents: the shared TD target against direct hard max/min implementations (DQN, DMP),
 the replay buffers, and the smoke maze sweep end to end (sweeps/smoke_maze.toml)."""
 import csv
+import functools
 import json
 import os
 import signal
@@ -437,6 +438,32 @@ def test_hinted_replay_write_equals_replay_add():
     ours, theirs = step(add_hinted)(ours, x, mask), step(rb.add)(theirs, x, mask)
   chex.assert_trees_all_equal(ours, theirs)
   assert int(theirs.added.sum()) == 28
+
+
+def test_replay_add_of_several_robots_equals_their_writes_in_turn():
+  """An agent's robots write their transitions at once (leaves [R, ...], mask [R, K]): the
+  buffers, pointers and counts equal R single writes in robot order, past wrap-around, under
+  jit and vmap, hinted or not; more transitions than the capacity at once is an error."""
+  example = {"obs": jnp.zeros((2, 3), jnp.uint8), "r": jnp.float32(0)}
+  robots, cap = 3, 4
+  rng = np.random.default_rng(0)
+  together = {h: jax.vmap(lambda _: rb.init_replay(example, cap, 2))(jnp.arange(2))
+              for h in (False, True)}
+  in_turn = together[False]
+  one = jax.jit(jax.vmap(rb.add))
+  many = {h: jax.jit(jax.vmap(functools.partial(rb.add, hinted=h))) for h in together}
+  for t in range(6):
+    x = {"obs": jnp.asarray(rng.integers(0, 255, (2, robots, 2, 3)), jnp.uint8),
+         "r": jnp.asarray(rng.normal(size=(2, robots)), jnp.float32)}
+    mask = jnp.asarray(rng.random((2, robots, 2)) < 0.6)
+    together = {h: many[h](together[h], x, mask) for h in together}
+    for i in range(robots):
+      in_turn = one(in_turn, jax.tree.map(lambda v: v[:, i], x), mask[:, i])
+  chex.assert_trees_all_equal(together[False], in_turn)
+  chex.assert_trees_all_equal(together[True], in_turn)
+  with pytest.raises(ValueError, match="exceed the buffers' capacity"):
+    rb.add(rb.init_replay(example, 2), jax.tree.map(lambda v: v[0], x),
+           jnp.ones((robots, 1), bool))
 
 
 def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke):

@@ -69,8 +69,8 @@ def _filled(state, rewards_per_buffer):
   reward set to rewards_per_buffer[k] and every transition terminal."""
   data = state.replay.data
   n, k, cap = data["reward"].shape
-  obs = jax.tree.map(lambda x: jnp.broadcast_to(x[:, None, None], (n, k, cap) + x.shape[1:]),
-                     state.env.obs)
+  obs = jax.tree.map(lambda x: jnp.broadcast_to(x[:, :1], (n, k, cap) + x.shape[2:]),
+                     state.env.obs)  # robot 0's
   reward = jnp.broadcast_to(jnp.asarray(rewards_per_buffer, jnp.float32)[None, :, None],
                             (n, k, cap))
   data = {**data, "obs": obs, "next_obs": obs, "reward": reward,
@@ -94,7 +94,7 @@ def test_sep_modules_read_their_own_buffers(trainer):
   assert loss[0, 0] > 0.5 - q_scale and loss[0, 1] > 0.5 - q_scale, loss   # sep: own buffers
   assert loss[1, 0] > 0.5 - q_scale and loss[1, 1] < 0.05, loss            # one: shared buffer
   q = jax.vmap(lambda p: trainer.network.apply(jax.tree.map(lambda x: x[0, 0], p),
-                                               jax.tree.map(lambda x: x[0], state.env.obs)))
+                                               jax.tree.map(lambda x: x[0, 0], state.env.obs)))
   assert float(jnp.abs(q(jax.tree.map(lambda x: x[None], state.params))).max()) < q_scale
 
 
@@ -176,21 +176,20 @@ def test_policies_take_the_learner_static_or_traced():
     learner_of("ddqn")
 
 
-def test_one_hot_linear_deep_learner_reaches_exact_qvi():
-  """End to end (issue 17): the deep learner, with a one-hot linear "network" on a small grid
-  world (envs.grid_env), replay buffers and minibatches, drives every method's modules to
-  exact soft QVI of the reward each learns: SQL at eta 2 and -2, DQN (max), DMP's Q+ (max) and
-  Q- (min), softDMP-one and -sep at (1, -1). The behaviour is uniform (epsilon 1), so every
-  (state, action) is visited; the dynamics are deterministic, so the TD targets are exact and
-  the fixed point is QVI's. Seen: errors <= 1e-4 after 50,000 steps (3e-3 after 30,000)."""
+def _one_hot_qvi_run(methods, n_steps, robots=1):
+  """The deep learner with a one-hot linear "network" on a 5x5 grid world with walls (bumps
+  -0.1, goal +1), uniform behaviour (epsilon 1), replay 64, minibatch 8, target copied every
+  step. Returns (state, per method its modules' max error against exact soft QVI of the
+  reward each learns, over the states acted from)."""
   from softdmp_jax.envs.grid_env import GridEnv, OneHotLinearQ
   from softdmp_jax.tabular.mdp import grid_maze
   from softdmp_jax.tabular.qvi import q_value_iteration
 
   mdp = grid_maze("S...#\n.#...\n...#G\n.....\n", bump_reward=-0.1, goal_reward=1.0)
   env = GridEnv(mdp, max_episode_steps=100)
-  cfg = DeepConfig(n_steps=50_000, chunk_steps=50_000, buffer_size=64, batch_size=8,
-                   min_replay=8, target_every=1, explore_steps=1, max_episodes=10)
+  cfg = DeepConfig(n_steps=n_steps, chunk_steps=n_steps, buffer_size=64, batch_size=8,
+                   min_replay=8, target_every=1, explore_steps=1, max_episodes=10,
+                   robots=robots)
   trainer = make_train(env, cfg, network=OneHotLinearQ(env.num_actions))
   one = lambda x: jnp.full(1, x)
   rates = dict(alpha=0.5, alpha_minus=0.5, gamma=0.9, gamma_plus=0.9, gamma_minus=0.9,
@@ -198,23 +197,59 @@ def test_one_hot_linear_deep_learner_reaches_exact_qvi():
   plus = mdp.replace(rewards=jnp.maximum(mdp.rewards, 0.0))
   minus = mdp.replace(rewards=jnp.minimum(mdp.rewards, 0.0))
   qvi = lambda m, eta: np.asarray(q_value_iteration(m, eta, 0.9, tol=1e-7).q)
-  runs = [("sql", dict(eta=one(2.0)), [qvi(mdp, 2.0)]),
-          ("sql", dict(eta=one(-2.0)), [qvi(mdp, -2.0)]),
-          ("dqn", dict(eta=one(0.0)), [qvi(mdp, INF)]),
-          ("dmp", dict(eta_plus=one(0.0), eta_minus=one(0.0)), [qvi(plus, INF), qvi(minus, -INF)]),
-          ("softdmp_one", dict(eta_plus=one(1.0), eta_minus=one(-1.0)),
-           [qvi(plus, 1.0), qvi(minus, -1.0)]),
-          ("softdmp_sep", dict(eta_plus=one(1.0), eta_minus=one(-1.0)),
-           [qvi(plus, 1.0), qvi(minus, -1.0)])]
+  runs = {"sql 2": ("sql", dict(eta=one(2.0)), [qvi(mdp, 2.0)]),
+          "sql -2": ("sql", dict(eta=one(-2.0)), [qvi(mdp, -2.0)]),
+          "dqn": ("dqn", dict(eta=one(0.0)), [qvi(mdp, INF)]),
+          "dmp": ("dmp", dict(eta_plus=one(0.0), eta_minus=one(0.0)),
+                  [qvi(plus, INF), qvi(minus, -INF)]),
+          "softdmp_one": ("softdmp_one", dict(eta_plus=one(1.0), eta_minus=one(-1.0)),
+                          [qvi(plus, 1.0), qvi(minus, -1.0)]),
+          "softdmp_sep": ("softdmp_sep", dict(eta_plus=one(1.0), eta_minus=one(-1.0)),
+                          [qvi(plus, 1.0), qvi(minus, -1.0)])}
+  runs = [runs[m] for m in methods]
   hp = stack_hparams([hparams_for(m, **etas, **rates) for m, etas, _ in runs])
   state = jax.jit(trainer.train)(jax.random.split(jax.random.key(0), len(runs)), hp)
   tables = np.asarray(state.params["params"]["Dense_0"]["kernel"])  # [agent, module, S, A]
   free = ~np.asarray(mdp.absorbing)  # the goal's row is never acted from
-  for (method, _, refs), table, updates in zip(runs, tables, np.asarray(state.diag.updates)):
-    for m, ref in enumerate(refs):
+  errors = [[float(np.abs(table[m][free] - ref[free]).max()) for m, ref in enumerate(refs)]
+            for (_, _, refs), table in zip(runs, tables)]
+  return state, errors
+
+
+def test_one_hot_linear_deep_learner_reaches_exact_qvi():
+  """End to end (issue 17): the deep learner, with a one-hot linear "network" on a small grid
+  world (envs.grid_env), replay buffers and minibatches, drives every method's modules to
+  exact soft QVI of the reward each learns: SQL at eta 2 and -2, DQN (max), DMP's Q+ (max) and
+  Q- (min), softDMP-one and -sep at (1, -1). The behaviour is uniform (epsilon 1), so every
+  (state, action) is visited; the dynamics are deterministic, so the TD targets are exact and
+  the fixed point is QVI's. Seen: errors <= 1e-4 after 50,000 steps (3e-3 after 30,000)."""
+  methods = ["sql 2", "sql -2", "dqn", "dmp", "softdmp_one", "softdmp_sep"]
+  state, errors = _one_hot_qvi_run(methods, 50_000)
+  for method, errs, updates in zip(methods, errors, np.asarray(state.diag.updates)):
+    for m, err in enumerate(errs):
       assert updates[m] > 30_000, (method, m, updates)
-      np.testing.assert_allclose(table[m][free], ref[free], atol=1e-3, err_msg=f"{method} {m}")
+      assert err < 1e-3, (method, m, err)
   assert (np.asarray(state.replay.added)[-1] > 0).all()  # sep routed to both buffers
+
+
+def test_robots_per_agent_feed_one_learner_to_exact_qvi():
+  """Four robots per agent (`learning.robots`): every control step adds four transitions to
+  the agent's buffers and makes one update, and the robots' episodes are all filed. On the
+  grid world SQL and softDMP-sep still reach exact soft QVI, in 20,000 steps (80,000
+  transitions, 20,000 updates); seen: errors of 1e-5-1e-4, against 9e-4 / 3e-2 for one robot
+  after 12,500 steps."""
+  n, robots = 20_000, 4
+  state, errors = _one_hot_qvi_run(["sql 2", "softdmp_sep"], n, robots)
+  for method, errs in zip(["sql", "sep"], errors):
+    assert max(errs) < 1e-3, (method, errs)
+  added = np.asarray(state.replay.added)
+  assert added[0, 0] == robots * n and added[0, 1] == 0, added  # SQL: every robot, buffer 0
+  assert added[1].sum() == robots * n and added[1].min() > 0.4 * robots * n, added
+  updates = np.asarray(state.diag.updates)
+  assert (updates[:, 0] > n - 10).all() and (updates[:, 0] <= n).all(), updates
+  # episodes are truncated at 100 steps: each robot finishes n / 100 at least (seen: 1,064+)
+  assert (np.asarray(state.episodes.count) >= robots * (n // 100)).all(), state.episodes.count
+  assert np.asarray(state.ep_return).shape == (2, robots)
 
 
 def test_huber_gradient_is_exact_for_any_delta():

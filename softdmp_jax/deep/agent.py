@@ -116,6 +116,8 @@ class DeepConfig:
   hidden: int = option(256, "width of the fused dense layer", positive_int)
   conv: str = option("auto", "convolution implementation: auto, patches or lax",
                      one_of(*CONVS))
+  robots: int = option(1, "robots per agent, each adding its transition to the agent's "
+                       "buffers every control step (1: the paper's setting)", positive_int)
 
   def __post_init__(self):
     check_fields(self)
@@ -124,6 +126,9 @@ class DeepConfig:
       require(warm <= self.buffer_size, (name, "buffer_size"),
               f"{name} ({warm}) exceeds buffer_size ({self.buffer_size}): a buffer can never "
               "hold that many, so its module would never learn")
+    require(self.robots <= self.buffer_size, ("robots", "buffer_size"),
+            f"robots ({self.robots}) exceeds buffer_size ({self.buffer_size}): one control "
+            "step's transitions would overwrite each other")
     require(self.n_steps % self.chunk_steps == 0, ("n_steps", "chunk_steps"),
             f"n_steps ({self.n_steps}) must be a multiple of chunk_steps ({self.chunk_steps})")
 
@@ -232,6 +237,15 @@ def exploration(t, epsilon_final, explore_steps: int):
   return 1.0 + frac * (epsilon_final - 1.0)
 
 
+def _one_robot(f, in_axes=0):
+  """jax.vmap(f, in_axes) over a robot axis of length 1, running f unbatched."""
+  def run(*args):
+    axes = in_axes if isinstance(in_axes, tuple) else (in_axes,) * len(args)
+    one = [x if ax is None else jax.tree.map(lambda v: v[0], x) for x, ax in zip(args, axes)]
+    return jax.tree.map(lambda v: v[None], f(*one))
+  return run
+
+
 def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
   """Build the training functions on one env (PureJaxRL style).
 
@@ -251,16 +265,22 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
                "rmsprop": optax.scale_by_rms}[config.optimizer]()
   tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)
   per_module = jax.vmap  # over the module axis; in_axes=(0, None) shares an input
+  # over an agent's robots; one robot runs unbatched, so the paper's setting is exactly the
+  # program it was before robots per agent existed (a batch of one rounds differently)
+  per_robot = jax.vmap if config.robots > 1 else _one_robot
 
   def init_agent(key, hp: DeepHParams) -> AgentState:
     if hp.eta.shape != (2,) or hp.learner.shape != ():
       raise ValueError(f"one agent's hyperparameters need eta of shape (2,) and a scalar "
                        f"learner, got {hp.eta.shape} and {hp.learner.shape}")
     k_env, k_net, k_agent = jax.random.split(key, 3)
-    env_state = env.reset(k_env, hp.maze)
-    params = per_module(net.init, (0, None))(jax.random.split(k_net, 2), env_state.obs)
-    example = {"obs": env_state.obs, "action": jnp.int32(0), "reward": jnp.float32(0),
-               "next_obs": env_state.obs, "terminal": jnp.asarray(False)}
+    # one robot keeps the key it had before robots per agent existed (same runs, same seeds)
+    k_robots = k_env[None] if config.robots == 1 else jax.random.split(k_env, config.robots)
+    env_state = per_robot(env.reset, (0, None))(k_robots, hp.maze)  # robot axis first
+    obs = jax.tree.map(lambda x: x[0], env_state.obs)
+    params = per_module(net.init, (0, None))(jax.random.split(k_net, 2), obs)
+    example = {"obs": obs, "action": jnp.int32(0), "reward": jnp.float32(0),
+               "next_obs": obs, "terminal": jnp.asarray(False)}
     e = config.max_episodes
     episodes = Episodes(length=jnp.zeros(e, jnp.int32), collisions=jnp.zeros(e, jnp.int32),
                         ret=jnp.zeros(e, jnp.float32), success=jnp.zeros(e, bool),
@@ -271,27 +291,31 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
     return AgentState(env=env_state, params=params, target=params,
                       opt=per_module(tx.init)(params),
                       replay=rb.init_replay(example, config.buffer_size, 2),
-                      key=k_agent, t=jnp.int32(0), ep_return=jnp.float32(0),
-                      ep_bumps=jnp.int32(0), episodes=episodes,
+                      key=k_agent, t=jnp.int32(0), ep_return=jnp.zeros(config.robots),
+                      ep_bumps=jnp.zeros(config.robots, jnp.int32), episodes=episodes,
                       loss=jnp.zeros(2, jnp.float32), diag=diag)
 
   def act(agent: AgentState, hp: DeepHParams) -> AgentState:
-    """One control step: choose, step the robot, store the transition, file the episode."""
+    """One control step of the agent's robots: each chooses from the agent's networks and
+    steps; their transitions go to the buffers and their finished episodes to the record,
+    in robot order."""
+    robots = config.robots
     key, k_u, k_route = jax.random.split(agent.key, 3)
-    obs = agent.env.obs
-    q = per_module(net.apply, (0, None))(agent.params, obs)  # [2, A]
+    obs = agent.env.obs  # [R, ...]
+    q = per_robot(lambda o: per_module(net.apply, (0, None))(agent.params, o))(obs)
     tau = hp.tau0 / (1.0 + agent.episodes.count.astype(jnp.float32) * hp.tau_k)
     eta_act = acting_etas(hp.behaviour, hp.eta, tau)
-    probs = behaviour_probs(hp.learner, q, hp, eta_act)
-    u = jax.random.uniform(k_u, (2,))
+    probs = per_robot(lambda qr: behaviour_probs(hp.learner, qr, hp, eta_act))(q)
+    u = jax.random.uniform(k_u, (robots, 2))
     eps = exploration(agent.t, hp.epsilon, config.explore_steps)
-    a = sample_action(probs, eps, u[0], u[1])
-    nxt = env.step(agent.env, a)
+    a = per_robot(sample_action, (0, None, 0, 0))(probs, eps, u[:, 0], u[:, 1])
+    nxt = per_robot(env.step)(agent.env, a)
     transition = {"obs": obs, "action": a, "reward": nxt.reward,
                   "next_obs": nxt.info["final_obs"], "terminal": nxt.done}
-    routed = module_update_mask(hp.learner, q, a, hp, jax.random.uniform(k_route))
-    negative = (hp.learner == 2) & (routed[1] > 0.5)  # one-buffer learners: all to buffer 0
-    replay = rb.add(agent.replay, transition, jnp.stack([~negative, negative]))
+    routed = per_robot(lambda qr, ar, ur: module_update_mask(hp.learner, qr, ar, hp, ur))(
+        q, a, jax.random.uniform(k_route, (robots,)))
+    negative = (hp.learner == 2) & (routed[:, 1] > 0.5)  # one-buffer learners: all to buffer 0
+    replay = rb.add(agent.replay, transition, jnp.stack([~negative, negative], axis=1))
     ep_return = agent.ep_return + nxt.reward
     # a bump is a contact that starts: this step touched, the one before (same episode) did not
     was_touching = agent.env.info["collision"] & (agent.env.metrics["episode_length"] > 0)
@@ -301,11 +325,13 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
     episodes = file_episodes(agent.episodes, ended, length=m["episode_length"],
                              collisions=m["collisions"], ret=ep_return, success=m["success"],
                              bumps=ep_bumps)
-    values = jnp.stack([ops.mellowmax(q[0], hp.eta[0]), jnp.abs(ops.mellowmax(q[1], hp.eta[1]))])
+    values = per_robot(lambda qr: jnp.stack([ops.mellowmax(qr[0], hp.eta[0]),
+                                             jnp.abs(ops.mellowmax(qr[1], hp.eta[1]))]))(q).T
     contact = was_touching.astype(jnp.int32)  # the state acted in
+    plus = per_robot(lambda qr: acts_from_plus(qr, hp))(q) > 0.5
     d = agent.diag
     diag = d.replace(
-        acted_plus=d.acted_plus + ((hp.learner != 0) & (acts_from_plus(q, hp) > 0.5)),
+        acted_plus=d.acted_plus + jnp.sum((hp.learner != 0) & plus, dtype=jnp.int32),
         value_sum=d.value_sum.at[:, contact].add(values),
         value_n=d.value_n.at[contact].add(1))
     return agent.replace(env=nxt, replay=replay, key=key, t=agent.t + 1,

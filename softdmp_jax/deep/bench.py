@@ -51,7 +51,7 @@ class Prepared(NamedTuple):
 
 def measure(maze: str, agents: int, steps: int, image: int, beams: int,
             buffer_size: int, conv: str = "auto", ls_iterations: int | None = None,
-            solver: str = "default") -> tuple[dict, Prepared]:
+            solver: str = "default", robots: int = 1) -> tuple[dict, Prepared]:
   physics = dict(SOLVERS[solver])
   if ls_iterations is not None:
     physics["ls_iterations"] = ls_iterations
@@ -60,7 +60,7 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
                  **physics)
   ls_iterations = env.options.ls_iterations
   cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
-                   min_replay=min(64, buffer_size), conv=conv)
+                   min_replay=min(64, buffer_size), conv=conv, robots=robots)
   trainer = make_train(env, cfg)
   hp = grid_like(agents)
   keys = jax.random.split(jax.random.key(0), agents)
@@ -82,11 +82,12 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
          "buffer_size": buffer_size, "conv": resolve_conv(conv),
          "ls_iterations": ls_iterations, "solver": solver,
          "iterations": env.options.iterations, "tolerance": env.options.tolerance,
-         "max_contacts": env.options.max_contacts, "init_s": init_s,
+         "max_contacts": env.options.max_contacts, "robots": robots, "init_s": init_s,
          "compile_s": compile_s,
-         "run_s": run_s, "agent_steps_per_s": rate, "step_ms": 1e3 * run_s / steps,
+         "run_s": run_s, "agent_steps_per_s": rate, "robot_steps_per_s": rate * robots,
+         "step_ms": 1e3 * run_s / steps,
          "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
-         "vs_gazebo": rate * GAZEBO_STEP_S}
+         "vs_gazebo": rate * robots * GAZEBO_STEP_S}  # real-time robots simulated
   return row, Prepared(env, trainer, hp, state, chunk)
 
 
@@ -114,9 +115,9 @@ def breakdown(row: dict, prepared: Prepared) -> dict:
   agents, steps = row["agents"], row["steps"]
 
   def physics(s, h):  # uniform random actions, as early in training: they meet the walls
-    a = jax.random.randint(jax.random.fold_in(jax.random.key(1), s.t[0]), (agents,), 0,
-                           env.num_actions)
-    return s.replace(env=jax.vmap(env.step)(s.env, a), t=s.t + 1)
+    a = jax.random.randint(jax.random.fold_in(jax.random.key(1), s.t[0]),
+                           s.env.reward.shape, 0, env.num_actions)  # [agents, robots]
+    return s.replace(env=jax.vmap(jax.vmap(env.step))(s.env, a), t=s.t + 1)
 
   def learn_tf32(s, h):
     with jax.default_matmul_precision("tensorfloat32"):
@@ -147,7 +148,7 @@ def _variant(row: dict) -> str:
   """What a measured row varied, as its report names it."""
   return (f"conv={row['conv']}, solver={row['solver']} (iterations {row['iterations']}, "
           f"ls_iterations {row['ls_iterations']}, tolerance {row['tolerance']:g}, "
-          f"max_contacts {row['max_contacts']})")
+          f"max_contacts {row['max_contacts']}), robots per agent {row.get('robots', 1)}")
 
 
 def main(args) -> int:
@@ -164,10 +165,11 @@ def main(args) -> int:
         f"buffers of {buffer_size}")
   rows, first = [], None
   # the first variant is the one reported; the others are baselines, each with its ratio
-  variants = [(c, sol, ls) for c in args.conv for sol in args.solver
-              for ls in args.ls_iterations]
-  for conv, sol, ls in variants:
-    r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv, ls, sol)
+  variants = [(c, sol, ls, n) for c in args.conv for sol in args.solver
+              for ls in args.ls_iterations for n in args.robots]
+  for conv, sol, ls, robots in variants:
+    r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv, ls, sol,
+                          robots)
     if first is None and (args.breakdown or args.profile):  # kept; else freed at once
       first = prepared
     del prepared
@@ -177,7 +179,8 @@ def main(args) -> int:
              f"{_variant(rows[0])}") if rows else ""
     print(f"  {_variant(r)}: {r['agent_steps_per_s']:.0f} agent-steps/s "
           f"({r['step_ms']:.2f} ms per batched step; {r['vs_gazebo']:.0f}x one real-time "
-          f"Gazebo robot), compile {r['compile_s']:.1f} s, replay "
+          f"Gazebo robot; {r['robot_steps_per_s']:.0f} robot-steps/s), compile "
+          f"{r['compile_s']:.1f} s, replay "
           f"{r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent{ratio}", flush=True)
     print(f"  a grid of {agents} agents x {args.grid_steps} steps: about {grid_s / 60:.1f} min",
           flush=True)

@@ -38,25 +38,39 @@ def init_replay(example: dict, capacity: int, num_buffers: int = 1) -> Replay:
 
 
 def add(replay: Replay, transition: dict, mask: jax.Array, hinted: bool = False) -> Replay:
-  """Write `transition` into every buffer k with mask[k] true. mask: [K] bool.
+  """Write transitions into the buffers their masks select.
 
-  hinted: tell XLA that the K (buffer, slot) pairs are unique and sorted (they are), which
-  may let it write in place without its fallback for scatters that may collide (uint8 has no
-  atomics). A candidate for the GPU's slow control step (`softdmp bench agents
-  --breakdown`), not yet measured there; off, the CPU program is the one the bitwise layout
-  and resume tests were established with."""
+  One transition: leaves as in the example, mask [K] bool. Several (an agent's robots, in
+  order): leaves with a leading axis [R], mask [R, K]; each buffer takes its selected ones in
+  robot order. R must not exceed the capacity.
+
+  hinted: tell XLA that the (buffer, slot) pairs are unique (and, for one transition, sorted),
+  which may let it write in place without its fallback for scatters that may collide (uint8
+  has no atomics). A candidate for the GPU's slow control step (`softdmp bench agents
+  --breakdown`); off, the CPU program is the one the bitwise layout and resume tests were
+  established with."""
+  mask = jnp.asarray(mask)
+  if mask.ndim == 1:  # one transition
+    transition, mask = jax.tree.map(lambda x: jnp.asarray(x)[None], transition), mask[None]
   cap = replay.capacity
-  ks = jnp.arange(mask.shape[0])
-  slot = jnp.where(mask, replay.ptr, cap)  # out of range: dropped
+  robots, k = mask.shape
+  if robots > cap:
+    raise ValueError(f"{robots} transitions at once exceed the buffers' capacity {cap}")
+  step = mask.astype(jnp.int32)
+  order = jnp.cumsum(step, axis=0) - step  # earlier selected transitions in each buffer
+  # out of range, distinct per robot: dropped, and the pairs stay unique
+  slot = jnp.where(mask, (replay.ptr + order) % cap, cap + jnp.arange(robots)[:, None])
+  ks = jnp.broadcast_to(jnp.arange(k), (robots, k))
 
   def put(buf, x):
-    return buf.at[ks, slot].set(jnp.broadcast_to(x, (mask.shape[0],) + x.shape), mode="drop",
-                                unique_indices=hinted, indices_are_sorted=hinted)
+    x = jnp.broadcast_to(x[:, None], (robots, k) + x.shape[1:])
+    return buf.at[ks, slot].set(x, mode="drop", unique_indices=hinted,
+                                indices_are_sorted=hinted and robots == 1)
 
   data = jax.tree.map(put, replay.data, transition)
-  step = mask.astype(jnp.int32)
-  return Replay(data=data, ptr=(replay.ptr + step) % cap,
-                size=jnp.minimum(replay.size + step, cap), added=replay.added + step)
+  added = jnp.sum(step, axis=0)
+  return Replay(data=data, ptr=(replay.ptr + added) % cap,
+                size=jnp.minimum(replay.size + added, cap), added=replay.added + added)
 
 
 def sample(replay: Replay, buffer, key: jax.Array, batch_size: int) -> dict:

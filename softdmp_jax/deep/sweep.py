@@ -146,8 +146,9 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   dcfg = deep_config(learning)
   trainer = make_train(env, dcfg)
   (hp, keys), n = pad_batch((hp, keys), n_dev)
-  log(f"  {n} agents in one program, {learning['n_steps']} control steps each, {n_dev} "
-      f"device(s)")
+  robots = f" ({dcfg.robots} robots each)" if dcfg.robots > 1 else ""
+  log(f"  {n} agents{robots} in one program, {learning['n_steps']} control steps each, "
+      f"{n_dev} device(s)")
   # the chunk updates the grid's state in place: a maze grid's replay is about 11 GB
   init, chunk = sharded(trainer.init), sharded(trainer.chunk, donate=(0,))
   t = time.perf_counter()
@@ -206,6 +207,7 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   timing = {"agents": n, "compile_s": round(compile_s, 2), "init_s": round(init_s, 2),
             "run_s": round(run_s, 2), "steps_done": steps_done, "steps_run": steps_run,
             "agent_steps_per_s": round(n * steps_run / run_s, 1) if run_s else None,
+            "robots_per_agent": dcfg.robots,
             "batched_step_ms": round(1e3 * run_s / steps_run, 3) if steps_run else None,
             "replay_bytes_per_agent": int(mem), "resumed_from_chunk": start,
             "checkpoint_s": round(save_s, 2), "newest_checkpoint": ckpt.latest() or 0}

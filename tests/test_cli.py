@@ -93,7 +93,7 @@ def test_list_shows_shipped_sweeps(capsys):
   assert cli.main(["list"]) == 0
   out = capsys.readouterr().out
   for name in ("chain_eta", "gridworld_qvi", "gridworld_qlearning", "smoke_maze", "umaze",
-               "tmaze", "three_room"):
+               "tmaze", "three_room", "umaze_behaviour", "umaze_fast_probe"):
     assert name in out
   assert "invalid" not in out
 

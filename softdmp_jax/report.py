@@ -43,7 +43,7 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
   sweep; returns (best rows, names of the files besides summary.csv)."""
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   # files written before the diagnostics lack them: their summary keeps its old columns
-  fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added", "steps") if k in agents]
+  fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added",) if k in agents]
   per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds] for k in fields}
              for i in range(len(cfg["run"]))}
   rows, curves = summarize(cfg, per_run)
@@ -177,7 +177,7 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
   added = d["replay_added"].astype(np.float64)
   maxpain = is_maxpain(run["method"])
   values = d["value_sum"] / np.maximum(d["value_n"][:, None, :], 1)  # [N, module, state]
-  steps = np.maximum(d["steps"].astype(np.float64), 1)
+  acted = np.maximum(d["value_n"].sum(1).astype(np.float64), 1)  # robot-steps acted in
   lo_l, hi_l = bootstrap_ci(seed_len)
   lo_c, hi_c = bootstrap_ci(seed_coll)
   untrained = untrained_modules(run["method"], d["updates"])
@@ -192,9 +192,8 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "updates_minus_min": int(d["updates"][:, 1].min()) if maxpain else "",
       "routed_negative_frac": (float((added[:, 1] / np.maximum(added.sum(1), 1)).mean())
                                if run["method"] == "softdmp_sep" else ""),
-      "acting_plus_frac": float((d["acted_plus"] / steps).mean()) if maxpain else "",
-      "contact_state_frac": float((d["value_n"][:, 1] / np.maximum(
-          d["value_n"].sum(1), 1)).mean()),
+      "acting_plus_frac": float((d["acted_plus"] / acted).mean()) if maxpain else "",
+      "contact_state_frac": float((d["value_n"][:, 1] / acted).mean()),
       "v_plus_free": float(values[:, 0, 0].mean()),
       "v_plus_contact": float(values[:, 0, 1].mean()),
       "v_minus_abs_free": float(values[:, 1, 0].mean()) if maxpain else "",

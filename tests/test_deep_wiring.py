@@ -250,6 +250,11 @@ def test_robots_per_agent_feed_one_learner_to_exact_qvi():
   # episodes are truncated at 100 steps: each robot finishes n / 100 at least (seen: 1,064+)
   assert (np.asarray(state.episodes.count) >= robots * (n // 100)).all(), state.episodes.count
   assert np.asarray(state.ep_return).shape == (2, robots)
+  # the diagnostics count robot-steps: every robot's state is counted once per control step,
+  # and the summary's fractions divide by that count
+  acted = np.asarray(state.diag.value_n).sum(1)
+  np.testing.assert_array_equal(acted, robots * n)
+  assert 0 < int(state.diag.acted_plus[1]) <= acted[1]
 
 
 def test_huber_gradient_is_exact_for_any_delta():

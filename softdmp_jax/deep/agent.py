@@ -30,7 +30,8 @@ Each module learns once its own buffer holds its warm-up (`DeepConfig.min_replay
 for pain-seeking actions). Every agent records diagnostics (`Diagnostics`): updates per
 module, steps acting from pi+, and the state values in wall-contact and free states.
 
-Every agent learns online from its own robot; the batch is over agents. eta, alpha, gamma,
+Every agent learns online from its own robot (`DeepConfig.robots` > 1: from several, all
+acting from its networks and feeding its buffers); the batch is over agents. eta, alpha, gamma,
 epsilon and learner are traced leaves (`DeepHParams`), so one program serves a whole
 method x eta x seed grid. `make_train(env, config)` returns batch-first functions (vmap is inside):
 the step counter is shared by the batch, so "learn every k steps" and "copy the target every

@@ -174,15 +174,15 @@ class Diagnostics:
 class AgentState:
   """Everything one agent carries (a batch of agents: a leading axis on every leaf)."""
 
-  env: object
+  env: object  # its robots' env states, robot axis R first (config.robots)
   params: dict  # module axis M first
   target: dict
   opt: object
   replay: rb.Replay
   key: jax.Array
   t: jax.Array  # control steps taken (equal across a batch)
-  ep_return: jax.Array
-  ep_bumps: jax.Array  # contact onsets in the running episode
+  ep_return: jax.Array  # [R], each robot's running episode
+  ep_bumps: jax.Array  # [R], contact onsets in the running episode
   episodes: Episodes
   loss: jax.Array  # [2], the last update's TD loss per module
   diag: Diagnostics

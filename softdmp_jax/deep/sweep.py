@@ -231,6 +231,7 @@ def _load_shards(work: ResultsFolder, count) -> tuple[dict, dict]:
                                            for t in each) / wall, 1) if wall else None,
             "batched_step_ms": max(t["batched_step_ms"] or 0 for t in each),
             "replay_bytes_per_agent": each[0]["replay_bytes_per_agent"],
+            "robots_per_agent": each[0].get("robots_per_agent", 1),
             "checkpoint_s": max(t["checkpoint_s"] for t in each), "per_process": each}
   return agents, timing
 

@@ -69,8 +69,8 @@ class DeepHParams:
   probability. learner: int32, 0 SQL, 1 softDMP-one, 2 softDMP-sep (policies.LEARNERS).
   maze: int32, the index of the agent's maze in an env of several (`make_env([...])`; 0 in a
   one-maze env), so one program can train on several mazes at once. behaviour: int32, the
-  acting reading (index into policies.BEHAVIOURS); tau0, tau_k: the "boltzmann" reading's temperature
-  schedule tau_i = tau0 / (1 + i tau_k) over the agent's episodes i.
+  acting reading (index into policies.BEHAVIOURS); tau0, tau_k: the "boltzmann" reading's
+  temperature schedule tau_i = tau0 / (1 + i tau_k) over the agent's episodes i.
   """
 
   eta: jax.Array
@@ -300,22 +300,28 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
     """One control step of the agent's robots: each chooses from the agent's networks and
     steps; their transitions go to the buffers and their finished episodes to the record,
     in robot order."""
-    robots = config.robots
     key, k_u, k_route = jax.random.split(agent.key, 3)
-    obs = agent.env.obs  # [R, ...]
-    q = per_robot(lambda o: per_module(net.apply, (0, None))(agent.params, o))(obs)
     tau = hp.tau0 / (1.0 + agent.episodes.count.astype(jnp.float32) * hp.tau_k)
     eta_act = acting_etas(hp.behaviour, hp.eta, tau)
-    probs = per_robot(lambda qr: behaviour_probs(hp.learner, qr, hp, eta_act))(q)
-    u = jax.random.uniform(k_u, (robots, 2))
     eps = exploration(agent.t, hp.epsilon, config.explore_steps)
-    a = per_robot(sample_action, (0, None, 0, 0))(probs, eps, u[:, 0], u[:, 1])
+
+    def decide(obs, u, u_route):
+      """One robot: its action, whether its transition goes to the negative buffer, V+ and
+      |V-| of its state, and whether the hard-max weight chose pi+."""
+      q = per_module(net.apply, (0, None))(agent.params, obs)  # [2, A]
+      a = sample_action(behaviour_probs(hp.learner, q, hp, eta_act), eps, u[0], u[1])
+      routed = module_update_mask(hp.learner, q, a, hp, u_route)
+      values = jnp.stack([ops.mellowmax(q[0], hp.eta[0]), jnp.abs(ops.mellowmax(q[1], hp.eta[1]))])
+      return a, routed[1] > 0.5, values, acts_from_plus(q, hp) > 0.5
+
+    obs = agent.env.obs  # [R, ...]
+    a, to_negative, values, plus = per_robot(decide)(
+        obs, jax.random.uniform(k_u, (config.robots, 2)),
+        jax.random.uniform(k_route, (config.robots,)))
     nxt = per_robot(env.step)(agent.env, a)
     transition = {"obs": obs, "action": a, "reward": nxt.reward,
                   "next_obs": nxt.info["final_obs"], "terminal": nxt.done}
-    routed = per_robot(lambda qr, ar, ur: module_update_mask(hp.learner, qr, ar, hp, ur))(
-        q, a, jax.random.uniform(k_route, (robots,)))
-    negative = (hp.learner == 2) & (routed[:, 1] > 0.5)  # one-buffer learners: all to buffer 0
+    negative = (hp.learner == 2) & to_negative  # one-buffer learners: all to buffer 0
     replay = rb.add(agent.replay, transition, jnp.stack([~negative, negative], axis=1))
     ep_return = agent.ep_return + nxt.reward
     # a bump is a contact that starts: this step touched, the one before (same episode) did not
@@ -326,14 +332,11 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
     episodes = file_episodes(agent.episodes, ended, length=m["episode_length"],
                              collisions=m["collisions"], ret=ep_return, success=m["success"],
                              bumps=ep_bumps)
-    values = per_robot(lambda qr: jnp.stack([ops.mellowmax(qr[0], hp.eta[0]),
-                                             jnp.abs(ops.mellowmax(qr[1], hp.eta[1]))]))(q).T
     contact = was_touching.astype(jnp.int32)  # the state acted in
-    plus = per_robot(lambda qr: acts_from_plus(qr, hp))(q) > 0.5
     d = agent.diag
     diag = d.replace(
         acted_plus=d.acted_plus + jnp.sum((hp.learner != 0) & plus, dtype=jnp.int32),
-        value_sum=d.value_sum.at[:, contact].add(values),
+        value_sum=d.value_sum.at[:, contact].add(values.T),
         value_n=d.value_n.at[contact].add(1))
     return agent.replace(env=nxt, replay=replay, key=key, t=agent.t + 1,
                          ep_return=jnp.where(ended, 0.0, ep_return),

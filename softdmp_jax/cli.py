@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from softdmp_jax.envs.solvers import SOLVERS
+
 
 def _cmd_list(args) -> int:
   from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config
@@ -212,12 +214,15 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--conv", nargs="+", default=["auto"], choices=["auto", "patches", "lax"],
                   help="agents: convolution implementations to time (auto: patches on GPUs, "
                        "lax elsewhere); the first is reported, the others are baselines")
-  sp.add_argument("--solver", nargs="+", default=["default"],
-                  choices=["default", "previous", "mujoco"],
+  sp.add_argument("--solver", nargs="+", default=["default"], choices=list(SOLVERS),
                   help="env, agents: physics-solver presets to time, the first reported and "
-                       "the others its baselines (envs.maze_env.SOLVERS)")
+                       "the others its baselines (envs.solvers.SOLVERS)")
   sp.add_argument("--ls-iterations", nargs="+", type=int, default=[None],
-                  help="agents: physics line-search caps to time (MuJoCo's default: 50)")
+                  help="agents: physics line-search caps to time (MuJoCo's default: 50); env "
+                       "--accuracy: the caps to check (default 20 8 5)")
+  sp.add_argument("--accuracy", action="store_true",
+                  help="env: also check the physics against MuJoCo's C engine on wall-pressing "
+                       "paths, for each --ls-iterations cap")
   sp.add_argument("--robots", nargs="+", type=int, default=[1],
                   help="agents: robots per agent to time (learning.robots; 1 is the paper's)")
   sp.add_argument("--breakdown", action="store_true",

@@ -8,7 +8,9 @@ import pytest
 from softdmp_jax.envs import sensors
 from softdmp_jax.envs.layout import (MAZE_DIR, ROBOT, ROBOT_MAZES, LayoutError, load_layout,
                                      scene_mjcf)
-from softdmp_jax.envs.maze_env import SOLVERS, make_env
+from softdmp_jax.envs.maze_env import make_env
+from softdmp_jax.envs.reference import c_rollout, mujoco_solver_model
+from softdmp_jax.envs.solvers import SOLVERS
 
 
 @pytest.fixture(scope="module")
@@ -25,27 +27,6 @@ def step(env):
 @pytest.fixture(scope="module")
 def reset(env):
   return jax.jit(env.reset)
-
-
-def c_rollout(env, qpos0, actions, model=None):
-  """The same control law stepped with MuJoCo's C engine (on `model`, default env's)."""
-  m = env.mj_model if model is None else model
-  d = mujoco.MjData(m)
-  d.qpos[:] = qpos0
-  mujoco.mj_forward(m, d)
-  table = np.asarray(env._actions, np.float64)
-  out, contact = [], []
-  for a in actions:
-    v, w = table[a]
-    touched = False
-    for _ in range(env.options.substeps):
-      th = d.qpos[2]
-      d.ctrl[:] = [v * np.cos(th), v * np.sin(th), w]
-      mujoco.mj_step(m, d)
-      touched |= d.ncon > 0
-    out.append(d.qpos.copy())
-    contact.append(touched)
-  return np.asarray(out), np.asarray(contact)
 
 
 def free_poses(layout, n, rng, margin=0.3):
@@ -147,15 +128,10 @@ def test_camera_depth_matches_mj_ray_and_sees_goal():
       assert red.sum() >= 4, "the goal post must be visible in the camera"
 
 
-def _mujoco_solver_model(env):
-  """env's scene with MuJoCo's own solver settings (SOLVERS['mujoco']), in float64 C."""
-  return make_env("umaze", image_size=None, obs_keys=("lidar",),
-                  **SOLVERS["mujoco"]).mj_model
-
-
 def test_mjx_matches_c_engine_with_wall_contacts(env, reset, step):
-  """MJX with the maze's fast solver settings (8 Newton iterations, tolerance 1e-6, the 4
-  deepest contacts) against the C engine with MuJoCo's defaults (100, 50, 1e-8, every pair)."""
+  """MJX with the maze's fast solver settings (8 Newton iterations, 5 line-search steps,
+  tolerance 1e-6, the 4 deepest contacts) against the C engine with MuJoCo's defaults (100,
+  50, 1e-8, every pair)."""
   state = reset(jax.random.key(0))
   rng = np.random.default_rng(0)
   actions = np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)])  # into the far wall
@@ -165,17 +141,20 @@ def test_mjx_matches_c_engine_with_wall_contacts(env, reset, step):
     state = step(state, int(a))
     ours.append(np.asarray(state.data.qpos))
     touched.append(bool(state.info["collision"]))
-  ref, ref_contact = c_rollout(env, qpos0, actions, _mujoco_solver_model(env))
+  ref, ref_contact = c_rollout(env, qpos0, actions, mujoco_solver_model())
   assert ref_contact.sum() > 50, "the test path must press against walls"
-  # float32 MJX vs float64 C; sliding contacts amplify rounding (seen: 2.9e-3 m at most)
-  np.testing.assert_allclose(np.asarray(ours), ref, atol=5e-3)
+  # float32 MJX vs float64 C; sliding contacts amplify rounding over the 320 steps (seen:
+  # 5.6e-3 m here; 7.3e-3 on another path with 20 line-search steps, docs/envs.md)
+  np.testing.assert_allclose(np.asarray(ours), ref, atol=1e-2)
   assert np.mean(np.asarray(touched) == ref_contact) > 0.97
 
 
 def test_fast_solver_keeps_the_trajectory(env, reset, step):
-  """The maze's solver defaults (MazeOptions: 8 iterations, tolerance 1e-6, 4 contacts) give
-  MJX the wall-pressing trajectory of MuJoCo's own settings, in MJX, to float32 rounding
-  (seen: 8e-6 m); with 4 Newton iterations it drifts 0.1 m off (docs/envs.md)."""
+  """The maze's solver defaults (MazeOptions: 8 iterations, 5 line-search steps, tolerance
+  1e-6, 4 contacts) give MJX the wall-pressing trajectory of MuJoCo's own settings, in MJX,
+  with the same wall contacts at every step. The poses part by float32 rounding amplified
+  along the sliding contact (seen: 3.7e-3 m on this path, 1e-5 on 7 others; with 4 Newton
+  iterations 0.1 m: docs/envs.md)."""
   mujoco_solver = make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
                            start_noise_xy=0.0, start_noise_heading=0.0, max_episode_steps=2000,
                            **SOLVERS["mujoco"])
@@ -183,10 +162,13 @@ def test_fast_solver_keeps_the_trajectory(env, reset, step):
   rng = np.random.default_rng(0)
   actions = jnp.asarray(np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)]))
   roll = lambda e: jax.jit(lambda s: jax.lax.scan(
-      lambda st, a: (e.step(st, a),) * 2, s, actions)[1].data.qpos)
-  ours = np.asarray(roll(env)(reset(jax.random.key(0))))
-  ref = np.asarray(roll(mujoco_solver)(jax.jit(mujoco_solver.reset)(jax.random.key(0))))
-  np.testing.assert_allclose(ours, ref, atol=1e-4)
+      lambda st, a: (e.step(st, a),) * 2, s, actions)[1])
+  ours = roll(env)(reset(jax.random.key(0)))
+  ref = roll(mujoco_solver)(jax.jit(mujoco_solver.reset)(jax.random.key(0)))
+  np.testing.assert_allclose(np.asarray(ours.data.qpos), np.asarray(ref.data.qpos), atol=1e-2)
+  touched = np.asarray(ours.info["collision"])
+  assert touched.sum() > 50
+  np.testing.assert_array_equal(touched, np.asarray(ref.info["collision"]))
 
 
 def test_collision_flag_iff_touching(env):

@@ -21,8 +21,9 @@ as much). The price is an idle second network and an empty second buffer for SQL
 Acting ([softDMP] Section IV.B, `policies.behaviour_probs`): SQL from pi ∝ exp(eta Q);
 MaxPain from w pi+ + (1 - w) ¬pi- with hard-max weighting. Which etas the sub-policies act
 with is the agent's `behaviour` reading (policies.BEHAVIOURS: the backup's etas, greedy, or
-a Boltzmann temperature schedule); the paper does not say. Exploration on top (project
-choice): with probability eps_t a uniform action, eps_t decaying linearly from 1 to the
+a Boltzmann temperature schedule); the paper does not say. The default, `greedy`, was
+chosen by the U-maze grid of the three readings (docs/reproduction.md): only under it does SQL
+at eta = 0 avoid the walls, as the paper reports. Exploration on top (project choice): with probability eps_t a uniform action, eps_t decaying linearly from 1 to the
 agent's `epsilon` over `explore_steps`.
 
 Each module learns once its own buffer holds its warm-up (`DeepConfig.min_replay`, and
@@ -390,7 +391,7 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
 
 def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.025,
                 alpha_minus=0.001, gamma=0.9, gamma_plus=0.99, gamma_minus=0.9,
-                epsilon=0.05, maze=0, behaviour="soft", tau0=1.0, tau_k=0.1) -> DeepHParams:
+                epsilon=0.05, maze=0, behaviour="greedy", tau0=1.0, tau_k=0.1) -> DeepHParams:
   """Hyperparameters of one of the paper's methods, any batch shape (arrays broadcast);
   defaults are the paper's U-maze/T-maze settings (Section V.C). dqn and dmp fix their etas
   to +inf and (+inf, -inf). For SQL/DQN, alpha and gamma are its own; for the MaxPain

@@ -22,7 +22,8 @@ from softdmp_jax import profiling, results
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
 from softdmp_jax.deep.networks import resolve_conv
-from softdmp_jax.envs.maze_env import SOLVERS, make_env
+from softdmp_jax.envs.maze_env import make_env
+from softdmp_jax.envs.solvers import SOLVERS
 
 GAZEBO_STEP_S = 0.2
 

@@ -17,7 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from softdmp_jax import results
-from softdmp_jax.envs.maze_env import SOLVERS, make_env
+from softdmp_jax.envs.maze_env import make_env
+from softdmp_jax.envs.solvers import SOLVERS
 
 GAZEBO_STEPS_PER_S = 5.0  # one robot, real time, 0.2 s per control step
 
@@ -132,6 +133,47 @@ def task_horizon(maze: str, gamma=(0.9, 0.99), **options) -> dict:
           "goal_value_at_start": {str(g): o.goal_reward * g ** steps for g in gamma}}
 
 
+def solver_accuracy(maze: str, caps, n_paths: int = 8) -> list[dict]:
+  """How far float32 MJX drifts with each line-search cap in `caps` (the other solver settings
+  the defaults), on `n_paths` wall-pressing paths of 320 control steps: the max |qpos| error
+  per path against the float64 C engine and against MJX at MuJoCo's own settings, and the
+  fraction of steps whose collision flag agrees with the C engine's contacts."""
+  from softdmp_jax.envs import reference
+
+  kw = dict(image_size=None, obs_keys=("lidar",), start_noise_xy=0.0, start_noise_heading=0.0,
+            max_episode_steps=2000)
+  base = make_env(maze, **kw)
+  paths = reference.wall_pressing_paths(n_paths)
+  qpos0 = np.asarray(jax.jit(base.reset)(jax.random.key(0)).data.qpos, np.float64)
+  c_model = reference.mujoco_solver_model(maze)
+  c_ref = [reference.c_rollout(base, qpos0, p, c_model) for p in paths]
+
+  def roller(env):
+    scan = jax.jit(lambda s, a: jax.lax.scan(lambda st, x: (env.step(st, x),) * 2, s, a)[1])
+    start = jax.jit(env.reset)(jax.random.key(0))
+    return lambda actions: scan(start, jnp.asarray(actions))
+
+  at_mujoco = roller(make_env(maze, **kw, **SOLVERS["mujoco"]))
+  mjx_ref = [np.asarray(at_mujoco(p).data.qpos) for p in paths]
+  rows = []
+  for cap in caps:
+    roll = roller(make_env(maze, **kw, ls_iterations=cap))
+    row = {"maze": maze, "ls_iterations": cap, "vs_c": [], "vs_mjx_mujoco": [], "flag_agree": []}
+    for p, (c_q, c_contact), m_q in zip(paths, c_ref, mjx_ref):
+      out = roll(p)
+      q = np.asarray(out.data.qpos)
+      row["vs_c"].append(float(np.abs(q - c_q).max()))
+      row["vs_mjx_mujoco"].append(float(np.abs(q - m_q).max()))
+      row["flag_agree"].append(float(np.mean(np.asarray(out.info["collision"]) == c_contact)))
+    print(f"  line-search cap {cap:3d}: max |qpos| error vs C {max(row['vs_c']):.2e}, vs MJX at "
+          f"MuJoCo's settings {max(row['vs_mjx_mujoco']):.2e} (per path: "
+          f"{', '.join(f'{v:.1e}' for v in row['vs_mjx_mujoco'])}); collision flag agrees with "
+          f"C in {100 * min(row['flag_agree']):.1f}-{100 * max(row['flag_agree']):.1f}% of steps",
+          flush=True)
+    rows.append(row)
+  return rows
+
+
 def main(args) -> int:
   quick = args.quick
   started = dt.datetime.now(dt.timezone.utc)
@@ -167,6 +209,9 @@ def main(args) -> int:
     for r in report["random_walk"]:
       rates = ", ".join(f"{100 * v:.1f}% within {k}" for k, v in r["success_within"].items())
       print(f"  random walk {r['maze']:10s} ({r['episodes']} episodes): {rates} steps")
+  if args.accuracy:
+    caps = [c for c in args.ls_iterations if c is not None] or [20, 8, 5]
+    report["accuracy"] = solver_accuracy(args.maze, caps, 2 if quick else 8)
   if args.random_walk:
     report["horizon"] = [task_horizon(m) for m in ("umaze", "tmaze", "three_room")]
     for r in report["horizon"]:

@@ -37,15 +37,6 @@ from softdmp_jax.envs.layout import (COLORS, GOAL_HEIGHT, GOAL_RADIUS, ROBOT, Ma
                                      load_layout, scene_mjcf)
 
 OBS_KEYS = ("lidar", "image", "pose", "goal")
-# Named physics-solver settings for benchmarks and comparisons (`softdmp bench env --solver`):
-# "default" is MazeOptions' own; "previous" the project's default before 2026-12-15;
-# "mujoco" MuJoCo's defaults (100 Newton iterations, 50 line-search steps, tolerance 1e-8,
-# every chassis-wall pair a contact).
-SOLVERS = {
-    "default": {},
-    "previous": dict(iterations=100, ls_iterations=20, tolerance=1e-8, max_contacts=0),
-    "mujoco": dict(iterations=100, ls_iterations=50, tolerance=1e-8, max_contacts=0),
-}
 
 
 def _speed(limit, unit):
@@ -71,7 +62,7 @@ class MazeOptions:
   timestep: float = option(0.02, "physics step (s); substeps = control_period / timestep",
                            positive)
   iterations: int = option(8, "the physics solver's Newton iteration cap", positive_int)
-  ls_iterations: int = option(20, "the physics solver's line-search cap", positive_int)
+  ls_iterations: int = option(5, "the physics solver's line-search cap", positive_int)
   tolerance: float = option(1e-6, "the physics solver's tolerance", positive)
   max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
                              nonneg_int)

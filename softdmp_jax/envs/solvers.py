@@ -1,0 +1,14 @@
+"""Named physics-solver presets of the mazes, importable without JAX or MuJoCo (the CLI
+builds its choices from them)."""
+
+# Named physics-solver settings for benchmarks and comparisons (`softdmp bench env --solver`):
+# "default" is MazeOptions' own; "ls20" the default of 2026-12-15 before the line-search cap
+# went to 5 (measured on a GPU, docs/performance.md); "previous" the project's default before
+# that day; "mujoco" MuJoCo's defaults (100 Newton iterations, 50 line-search steps, tolerance 1e-8,
+# every chassis-wall pair a contact).
+SOLVERS = {
+    "default": {},
+    "ls20": dict(iterations=8, ls_iterations=20, tolerance=1e-6, max_contacts=4),
+    "previous": dict(iterations=100, ls_iterations=20, tolerance=1e-8, max_contacts=0),
+    "mujoco": dict(iterations=100, ls_iterations=50, tolerance=1e-8, max_contacts=0),
+}

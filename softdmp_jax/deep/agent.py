@@ -23,8 +23,9 @@ MaxPain from w pi+ + (1 - w) ¬pi- with hard-max weighting. Which etas the sub-p
 with is the agent's `behaviour` reading (policies.BEHAVIOURS: the backup's etas, greedy, or
 a Boltzmann temperature schedule); the paper does not say. The default, `greedy`, was
 chosen by the U-maze grid of the three readings (docs/reproduction.md): only under it does SQL
-at eta = 0 avoid the walls, as the paper reports. Exploration on top (project choice): with probability eps_t a uniform action, eps_t decaying linearly from 1 to the
-agent's `epsilon` over `explore_steps`.
+at eta = 0 avoid the walls, as the paper reports. Exploration on top (project choice): with
+probability eps_t a uniform action, eps_t decaying linearly from 1 to the agent's `epsilon`
+over `explore_steps`.
 
 Each module learns once its own buffer holds its warm-up (`DeepConfig.min_replay`, and
 `min_replay_negative` for softDMP-sep's negative buffer, which fills slowly: D is near 1 only

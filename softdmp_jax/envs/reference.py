@@ -40,5 +40,6 @@ def wall_pressing_paths(n: int, steps: int = 320, seed: int = 10) -> list[np.nda
   """n action sequences: steps / 2 of one action (path i: action i % 5, which meets a wall
   from the U-maze's start), then random actions."""
   half = steps // 2
-  return [np.concatenate([np.full(half, i % 5), np.random.default_rng(seed + i).integers(0, 5, half)])
+  return [np.concatenate([np.full(half, i % 5),
+                          np.random.default_rng(seed + i).integers(0, 5, half)])
           for i in range(n)]

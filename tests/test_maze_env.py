@@ -9,7 +9,7 @@ from softdmp_jax.envs import sensors
 from softdmp_jax.envs.layout import (MAZE_DIR, ROBOT, ROBOT_MAZES, LayoutError, load_layout,
                                      scene_mjcf)
 from softdmp_jax.envs.maze_env import make_env
-from softdmp_jax.envs.reference import c_rollout, mujoco_solver_model
+from softdmp_jax.envs.reference import c_rollout, mjx_roller, mujoco_solver_model
 from softdmp_jax.envs.solvers import SOLVERS
 
 
@@ -160,11 +160,9 @@ def test_fast_solver_keeps_the_trajectory(env, reset, step):
                            **SOLVERS["mujoco"])
   assert env.mj_model.opt.iterations == 8 and mujoco_solver.mj_model.opt.iterations == 100
   rng = np.random.default_rng(0)
-  actions = jnp.asarray(np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)]))
-  roll = lambda e: jax.jit(lambda s: jax.lax.scan(
-      lambda st, a: (e.step(st, a),) * 2, s, actions)[1])
-  ours = roll(env)(reset(jax.random.key(0)))
-  ref = roll(mujoco_solver)(jax.jit(mujoco_solver.reset)(jax.random.key(0)))
+  actions = np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)])
+  ours = mjx_roller(env)(actions)
+  ref = mjx_roller(mujoco_solver)(actions)
   np.testing.assert_allclose(np.asarray(ours.data.qpos), np.asarray(ref.data.qpos), atol=1e-2)
   touched = np.asarray(ours.info["collision"])
   assert touched.sum() > 50

@@ -143,21 +143,15 @@ def solver_accuracy(maze: str, caps, n_paths: int = 8) -> list[dict]:
   kw = dict(image_size=None, obs_keys=("lidar",), start_noise_xy=0.0, start_noise_heading=0.0,
             max_episode_steps=2000)
   base = make_env(maze, **kw)
+  mujoco_env = make_env(maze, **kw, **SOLVERS["mujoco"])  # its mj_model is the C reference's
   paths = reference.wall_pressing_paths(n_paths)
   qpos0 = np.asarray(jax.jit(base.reset)(jax.random.key(0)).data.qpos, np.float64)
-  c_model = reference.mujoco_solver_model(maze)
-  c_ref = [reference.c_rollout(base, qpos0, p, c_model) for p in paths]
-
-  def roller(env):
-    scan = jax.jit(lambda s, a: jax.lax.scan(lambda st, x: (env.step(st, x),) * 2, s, a)[1])
-    start = jax.jit(env.reset)(jax.random.key(0))
-    return lambda actions: scan(start, jnp.asarray(actions))
-
-  at_mujoco = roller(make_env(maze, **kw, **SOLVERS["mujoco"]))
+  c_ref = [reference.c_rollout(base, qpos0, p, mujoco_env.mj_model) for p in paths]
+  at_mujoco = reference.mjx_roller(mujoco_env)
   mjx_ref = [np.asarray(at_mujoco(p).data.qpos) for p in paths]
   rows = []
   for cap in caps:
-    roll = roller(make_env(maze, **kw, ls_iterations=cap))
+    roll = reference.mjx_roller(make_env(maze, **kw, ls_iterations=cap))
     row = {"maze": maze, "ls_iterations": cap, "vs_c": [], "vs_mjx_mujoco": [], "flag_agree": []}
     for p, (c_q, c_contact), m_q in zip(paths, c_ref, mjx_ref):
       out = roll(p)

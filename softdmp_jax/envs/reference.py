@@ -1,6 +1,8 @@
 """MuJoCo's C engine as the reference for the MJX mazes (the tests and `bench env --accuracy`)."""
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -29,6 +31,14 @@ def c_rollout(env, qpos0, actions, model=None):
     out.append(d.qpos.copy())
     contact.append(touched)
   return np.asarray(out), np.asarray(contact)
+
+
+def mjx_roller(env, seed: int = 0):
+  """A function of an action sequence [T] giving `env`'s MJX states after each action (one
+  jitted `lax.scan`, leading time axis) from `env.reset(key(seed))`; compiled once per env."""
+  scan = jax.jit(lambda s, a: jax.lax.scan(lambda st, x: (env.step(st, x),) * 2, s, a)[1])
+  start = jax.jit(env.reset)(jax.random.key(seed))
+  return lambda actions: scan(start, jnp.asarray(actions))
 
 
 def mujoco_solver_model(maze: str = "umaze"):

@@ -468,8 +468,9 @@ def test_replay_add_of_several_robots_equals_their_writes_in_turn():
 
 def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke):
   """Two maze sweeps run as one batch of agents (`softdmp sweep A B`), interrupted after
-  their first checkpoint and resumed, write each its own folder, and the U-maze agents end
-  with the episodes they have when the U-maze runs alone (the `smoke` fixture)."""
+  their second chunk (the interrupt saves a checkpoint of exactly that point, beside the
+  periodic one after chunk 1) and resumed, write each its own folder, and the U-maze agents
+  end with the episodes they have when the U-maze runs alone (the `smoke` fixture)."""
   from softdmp_jax.sweeps import run_maze_sweeps
 
   tmaze = tmp_path / "smoke_tmaze.toml"
@@ -502,7 +503,7 @@ def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke)
   for name in ("smoke_maze", "smoke_tmaze"):
     manifest = json.loads((tmp_path / name / "manifest.json").read_text())
     assert manifest["timing"]["joint"] == ["smoke_maze", "smoke_tmaze"]
-    assert manifest["timing"]["resumed_from_chunk"] == 1
+    assert manifest["timing"]["resumed_from_chunk"] == 2
     assert (tmp_path / name / "scatter.png").is_file()
     assert not (tmp_path / name / "agents.partial.npz").exists()
   assert not (tmp_path / "smoke_maze+smoke_tmaze").exists()  # the shared checkpoints are gone

@@ -175,30 +175,41 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
              disable=not progress, leave=True, initial=start, total=dcfg.num_chunks)
   chunk_s, save_s, interrupted = [], 0.0, False
   try:
-    with StopAfterChunk(log) as stop:
-      for c in bar:
-        t = time.perf_counter()
-        state = chunk_c(state, hp)
-        jax.block_until_ready(state.t)
-        chunk_s.append(time.perf_counter() - t)
-        done = np.asarray(jax.device_get(state.episodes.count))[:n]
-        bar.set_postfix(episodes=int(done.sum()), loss=f"{float(np.mean(state.loss[:n])):.3g}")
-        if not progress:
-          log(f"  chunk {c + 1}/{dcfg.num_chunks}: {chunk_s[-1]:.1f} s, "
-              f"{int(done.sum())} episodes finished")
-        if every and (c + 1) % every == 0 and c + 1 < dcfg.num_chunks:
+    try:
+      with StopAfterChunk(log) as stop:
+        for c in bar:
           t = time.perf_counter()
-          ckpt.save(c + 1, state)
-          save_s += time.perf_counter() - t
-        if stop.requested and c + 1 < dcfg.num_chunks:
-          interrupted = True
-          break
-  except KeyboardInterrupt:  # a second signal, or Ctrl-C outside the main thread's handler
-    interrupted = True
-    if state.t.is_deleted():  # a second signal stopped a chunk whose input it had donated
-      log(f"  stopped inside a chunk: its episodes are lost; resume from the newest "
-          f"checkpoint (chunk {ckpt.latest() or 0}) with --resume")
-      raise
+          state = chunk_c(state, hp)
+          jax.block_until_ready(state.t)
+          chunk_s.append(time.perf_counter() - t)
+          done = np.asarray(jax.device_get(state.episodes.count))[:n]
+          bar.set_postfix(episodes=int(done.sum()),
+                          loss=f"{float(np.mean(state.loss[:n])):.3g}")
+          if not progress:
+            log(f"  chunk {c + 1}/{dcfg.num_chunks}: {chunk_s[-1]:.1f} s, "
+                f"{int(done.sum())} episodes finished")
+          if every and (c + 1) % every == 0 and c + 1 < dcfg.num_chunks:
+            t = time.perf_counter()
+            ckpt.save(c + 1, state)
+            save_s += time.perf_counter() - t
+          if stop.requested and c + 1 < dcfg.num_chunks:
+            interrupted = True
+            break
+    except KeyboardInterrupt:  # a second signal, or Ctrl-C outside the main thread's handler
+      interrupted = True
+      if state.t.is_deleted():  # a second signal stopped a chunk whose input it had donated
+        log(f"  stopped inside a chunk: its episodes are lost; resume from the newest "
+            f"checkpoint (chunk {ckpt.latest() or 0}) with --resume")
+        raise
+    if interrupted and every and not state.t.is_deleted():
+      # stopped between chunks: keep exactly this point, so that --resume loses nothing (the
+      # state's own step count: a signal can land after a chunk finished, before it was timed)
+      done_chunks = int(np.asarray(jax.device_get(state.t))[0]) // dcfg.chunk_steps
+      if done_chunks > (ckpt.latest() or 0):
+        t = time.perf_counter()
+        ckpt.save(done_chunks, state)
+        save_s += time.perf_counter() - t
+        log(f"  saved a checkpoint after chunk {done_chunks} to resume from")
   finally:
     ckpt.close()
   steps_done = int(np.asarray(jax.device_get(state.t))[0])

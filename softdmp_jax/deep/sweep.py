@@ -174,6 +174,13 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   bar = tqdm(range(start, dcfg.num_chunks), desc=f"{n} agents", unit="chunk",
              disable=not progress, leave=True, initial=start, total=dcfg.num_chunks)
   chunk_s, save_s, interrupted = [], 0.0, False
+
+  def save(chunks_done, state):
+    nonlocal save_s
+    t = time.perf_counter()
+    ckpt.save(chunks_done, state)
+    save_s += time.perf_counter() - t
+
   try:
     try:
       with StopAfterChunk(log) as stop:
@@ -189,9 +196,7 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
             log(f"  chunk {c + 1}/{dcfg.num_chunks}: {chunk_s[-1]:.1f} s, "
                 f"{int(done.sum())} episodes finished")
           if every and (c + 1) % every == 0 and c + 1 < dcfg.num_chunks:
-            t = time.perf_counter()
-            ckpt.save(c + 1, state)
-            save_s += time.perf_counter() - t
+            save(c + 1, state)
           if stop.requested and c + 1 < dcfg.num_chunks:
             interrupted = True
             break
@@ -201,18 +206,15 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
         log(f"  stopped inside a chunk: its episodes are lost; resume from the newest "
             f"checkpoint (chunk {ckpt.latest() or 0}) with --resume")
         raise
-    if interrupted and every and not state.t.is_deleted():
-      # stopped between chunks: keep exactly this point, so that --resume loses nothing (the
-      # state's own step count: a signal can land after a chunk finished, before it was timed)
-      done_chunks = int(np.asarray(jax.device_get(state.t))[0]) // dcfg.chunk_steps
-      if done_chunks > (ckpt.latest() or 0):
-        t = time.perf_counter()
-        ckpt.save(done_chunks, state)
-        save_s += time.perf_counter() - t
-        log(f"  saved a checkpoint after chunk {done_chunks} to resume from")
+    steps_done = int(np.asarray(jax.device_get(state.t))[0])
+    # stopped between chunks: keep exactly this point, so that --resume loses nothing (the
+    # state's own step count: a signal can land after a chunk finished, before it was timed)
+    chunks_done = steps_done // dcfg.chunk_steps
+    if interrupted and every and chunks_done > (ckpt.latest() or 0):
+      save(chunks_done, state)
+      log(f"  saved a checkpoint after chunk {chunks_done} to resume from")
   finally:
     ckpt.close()
-  steps_done = int(np.asarray(jax.device_get(state.t))[0])
   steps_run = len(chunk_s) * dcfg.chunk_steps  # by this process, after any resume
   run_s = sum(chunk_s)
   timing = {"agents": n, "compile_s": round(compile_s, 2), "init_s": round(init_s, 2),

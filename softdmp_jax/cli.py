@@ -55,7 +55,8 @@ def _cmd_sweep(args) -> int:
   from softdmp_jax.tabular.mdp import MazeFormatError
 
   try:  # prepare: every config and input checked, before anything compiles
-    cfgs = [load_config(c, args.set or []) for c in args.config]
+    methods = args.methods.split(",") if args.methods else None
+    cfgs = [load_config(c, args.set or [], methods) for c in args.config]
     from softdmp_jax.sweeps import prepare
 
     plan = prepare(cfgs, args.out)
@@ -171,6 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
                   "one batch of agents (umaze tmaze three_room), each into its own folder")
   sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                   help="override a config value (TOML syntax), repeatable")
+  sp.add_argument("--methods", metavar="M[,M...]",
+                  help="run only the configurations of these methods (dmp,softdmp_one)")
   sp.add_argument("--out", default="results", help="results root (default: results/)")
   sp.add_argument("--no-progress", action="store_true", help="no progress bars")
   sp.add_argument("--dry-run", action="store_true", help="validate and print the config")

@@ -62,6 +62,8 @@ def _sweep_keys(seeds: int, smooth: int) -> dict[str, Key]:
   """The [learning] keys that belong to a sweep, not to the learner."""
   return {"seeds": Key("int", seeds, positive, "independent agents per configuration"),
           "seed": Key("int", 0, None, "base PRNG seed"),
+          "first_seed": Key("int", 0, nonneg, "index of the first seed: a later run of "
+                            "seeds 5.. adds to a finished grid (softdmp merge)"),
           "smooth": Key("int", smooth, positive, "moving-average window of the plots")}
 
 
@@ -248,9 +250,12 @@ def _parse_override(text: str) -> tuple[list[str], Any]:
   return path.strip().split("."), value
 
 
-def load_config(path: str | pathlib.Path, overrides: list[str] = ()) -> dict:
-  """Read, override and validate a sweep config. Returns the resolved config (defaults
-  filled in) or raises ConfigError with one message naming the file and the key."""
+def load_config(path: str | pathlib.Path, overrides: list[str] = (),
+                methods: list[str] | None = None) -> dict:
+  """Read, override and validate a sweep config. methods: keep only the [[run]]s of these
+  methods (rerun part of a grid, say the MaxPain rows at another alpha-). Returns the
+  resolved config (defaults filled in) or raises ConfigError with one message naming the
+  file and the key."""
   path = pathlib.Path(path)
   if not path.is_file() and (SWEEP_DIR / path).is_file():
     path = SWEEP_DIR / path
@@ -270,7 +275,22 @@ def load_config(path: str | pathlib.Path, overrides: list[str] = ()) -> dict:
       if not isinstance(node, dict):
         raise ConfigError(f"override {text!r}: {k} is not a section")
     node[keys[-1]] = value
+  if methods is not None:
+    raw["run"] = _select_runs(str(path), raw.get("run", []), methods)
   return validate(raw, str(path))
+
+
+def _select_runs(where: str, runs, methods: list[str]) -> list:
+  from softdmp_jax.policies import METHODS
+
+  unknown = sorted(set(methods) - set(METHODS))
+  if unknown:
+    raise ConfigError(f"--methods: unknown method {unknown[0]!r}; choose from "
+                      f"{', '.join(METHODS)}")
+  kept = [r for r in runs if isinstance(r, dict) and r.get("method") in methods]
+  if not kept:
+    raise ConfigError(f"{where}: no [[run]] of the methods {', '.join(methods)}")
+  return kept
 
 
 def validate(raw: dict, where: str = "config") -> dict:

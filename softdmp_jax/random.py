@@ -33,3 +33,13 @@ def counter_uniforms(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
   counter = jnp.arange(n, dtype=jnp.uint32).reshape(shape)
   bits = triple32(triple32(counter) ^ seed)
   return (bits >> 8).astype(jnp.float32) * jnp.float32(2.0 ** -24)
+
+
+def sweep_seed_keys(learning: dict) -> jax.Array:
+  """The PRNG keys of a sweep's seeds first_seed .. first_seed + seeds - 1 (learning's keys
+  seed, first_seed, seeds). Seed j's key is fold_in(key(seed), j) whatever the sweep's
+  size, so seeds 5..9 run later are the seeds 5..9 of a 10-seed grid (softdmp merge)."""
+  first = learning.get("first_seed", 0)
+  root = jax.random.key(learning["seed"])
+  return jax.vmap(lambda j: jax.random.fold_in(root, j))(
+      jnp.arange(first, first + learning["seeds"]))

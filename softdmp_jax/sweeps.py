@@ -29,6 +29,7 @@ from softdmp_jax.config import ConfigError, joint_problem, tabular_config
 from softdmp_jax.interrupts import sigterm_as_ctrl_c
 from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
 from softdmp_jax.policies import learner_of
+from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.results import ResultsFolder
 from softdmp_jax.tabular.learning import TabularHParams, make_train
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze
@@ -192,8 +193,7 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
   log(f"tabular learning on {mdp.name}: {len(cfg['run'])} configurations x {seeds} seeds, "
       f"{learning['n_steps']} steps each, {len(groups)} compiled program(s), {n_dev} device(s)")
   # Seed j uses the same key in every configuration (common random numbers).
-  seed_keys = jax.vmap(lambda j: jax.random.fold_in(jax.random.key(learning["seed"]), j))(
-      jnp.arange(seeds))
+  seed_keys = sweep_seed_keys(learning)
   per_run = {}
   steps_done, t_learn = 0, 0.0
   for method, members in groups.items():

@@ -36,6 +36,7 @@ from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.interrupts import StopAfterChunk
 from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
 from softdmp_jax.policies import is_maxpain
+from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.report import DIAG_FIELDS, EPISODE_FIELDS, draw_report
 from softdmp_jax.results import ResultsFolder
 
@@ -119,8 +120,7 @@ def build_grid(cfgs: list[dict], layouts: list, log=print) -> Grid:
   hps, keys, labels, parts, offset = [], [], [], [], 0
   for i, c in enumerate(cfgs):
     seeds, runs = c["learning"]["seeds"], c["run"]
-    root = jax.random.key(c["learning"]["seed"])
-    seed_keys = jax.vmap(lambda j: jax.random.fold_in(root, j))(jnp.arange(seeds))
+    seed_keys = sweep_seed_keys(c["learning"])
     hps.append(grid_hparams(runs, seeds, c["learning"], maze=i))
     keys.append(jnp.tile(seed_keys, len(runs)))
     labels.append(np.repeat([r["label"] for r in runs], seeds))

@@ -120,14 +120,6 @@ class TargetTest(chex.TestCase):
     np.testing.assert_array_equal(buf.data["r"][1], [1, 3, 0])
     batch = rb.sample(buf, 1, jax.random.key(0), 64)
     assert set(np.asarray(batch["r"]).tolist()) == {1.0, 3.0}  # only filled slots
-    # one minibatch per (buffer, key) pair in one gather: the draws of separate calls
-    keys = jax.random.split(jax.random.key(1), 2)
-    both = self.variant(rb.sample, static_argnums=3)(buf, jnp.array([0, 1]), keys, 16)
-    assert both["image"].shape == (2, 16, 2, 2, 3)
-    for m in range(2):
-      alone = rb.sample(buf, m, keys[m], 16)
-      for k in alone:
-        np.testing.assert_array_equal(both[k][m], alone[k], err_msg=k)
     assert rb.nbytes(buf) == 2 * 3 * (12 + 4)
 
 

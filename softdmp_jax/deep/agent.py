@@ -346,10 +346,11 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
 
   def learn(agent: AgentState, hp: DeepHParams) -> AgentState:
     """One minibatch update of every live module whose buffer holds min_replay transitions."""
-    keys = jax.random.split(agent.key, 3)
+    key, k0, k1 = jax.random.split(agent.key, 3)
     buffers = jnp.stack([0, jnp.where(hp.learner == 2, 1, 0)])  # Q- reads the negative buffer
-    batch = rb.sample(agent.replay, buffers, keys[1:], config.batch_size)  # module axis first
-    key = keys[0]
+    batches = [rb.sample(agent.replay, buffers[m], k, config.batch_size)
+               for m, k in enumerate((k0, k1))]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *batches)  # module axis first
     live = jnp.stack([True, hp.learner != 0])
     ready = live & (agent.replay.size[buffers] >= jnp.asarray(config.warmup)[buffers])
     r = jnp.stack([module_rewards(hp.learner, batch["reward"][m])[m] for m in range(2)])

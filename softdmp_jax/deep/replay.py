@@ -75,20 +75,9 @@ def add(replay: Replay, transition: dict, mask: jax.Array, hinted: bool = False)
 
 def sample(replay: Replay, buffer, key: jax.Array, batch_size: int) -> dict:
   """`batch_size` transitions drawn uniformly with replacement from buffer `buffer` (an int
-  or a traced int32), leaves [batch_size, ...]; or, with `buffer` [M] and `key` [M] keys,
-  one minibatch per (buffer, key) pair, leaves [M, batch_size, ...], drawn exactly as M
-  separate calls would draw them but read in one gather (stacking M gathers is a
-  concatenate of every minibatch, once per control step).
+  or a traced int32).
   An empty buffer returns its zero slots; callers mask the update off until it is ready."""
-  buffer = jnp.asarray(buffer)
-
-  def slots(k, b):
-    return jax.random.randint(k, (batch_size,), 0, jnp.maximum(replay.size[b], 1))
-
-  if buffer.ndim == 0:
-    idx = slots(key, buffer)
-  else:
-    idx, buffer = jax.vmap(slots)(key, buffer), buffer[:, None]
+  idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(replay.size[buffer], 1))
   # one gather on (buffer, slot): slicing the buffer out first could copy all of it
   return jax.tree.map(lambda x: x[buffer, idx], replay.data)
 

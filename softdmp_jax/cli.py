@@ -5,6 +5,8 @@
   softdmp sweep sweeps/chain_eta.toml [--set qvi.gamma=0.95] [--out results]
   softdmp sweep umaze tmaze three_room   (the three maze grids as one batch of agents)
   softdmp redraw results/umaze [--smooth 20]   (a maze sweep's summary and figures, again)
+  softdmp sweep umaze --set learning.first_seed=5 --out more   (seeds 5.. of the same grid)
+  softdmp merge results/umaze more/umaze --out merged/umaze   (one 10-seed folder)
   softdmp bench tabular [--quick]
   softdmp render umaze [--rollout 500]
   softdmp bench env [--quick]
@@ -14,6 +16,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
 from softdmp_jax.envs.solvers import SOLVERS
@@ -95,6 +98,18 @@ def _cmd_redraw(args) -> int:
     for folder in args.folder:
       redraw(folder, smooth=args.smooth)
   except (FileNotFoundError, ValueError, LayoutError) as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
+  return 0
+
+
+def _cmd_merge(args) -> int:
+  from softdmp_jax.envs.layout import LayoutError
+  from softdmp_jax.merge import MergeError, merge_seeds
+
+  try:
+    merge_seeds(args.folder, args.out)
+  except (MergeError, LayoutError, json.JSONDecodeError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   return 0
@@ -186,6 +201,12 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--smooth", type=int, default=None,
                   help="moving-average window of the learning curves (default: the sweep's)")
   sp.set_defaults(fn=_cmd_redraw)
+
+  sp = sub.add_parser("merge", help="one results folder from finished runs of one maze "
+                      "sweep over consecutive seed ranges (learning.first_seed)")
+  sp.add_argument("folder", nargs="+", help="results folders (results/umaze results5/umaze)")
+  sp.add_argument("--out", required=True, help="the merged folder (new or empty)")
+  sp.set_defaults(fn=_cmd_merge)
 
   sp = sub.add_parser("render", help="draw a robot maze: map, camera frame, lidar scan")
   sp.add_argument("maze", help="umaze, tmaze, three_room, or a layout file")

@@ -250,3 +250,70 @@ def test_claims_get_verdicts_with_their_evidence(tmp_path):
   sql0 = next(r for r in verdicts if r["claim"] == "4")
   assert sql0["outcome"] == "contradicted"  # eta = 0 is a random walk: it collides more
   assert len(rows) > len(verdicts)  # every comparison is listed beside its verdict
+
+
+def _seed_slice(src: pathlib.Path, dst: pathlib.Path, first: int, seeds: int) -> None:
+  """A copy of the finished sweep `src` that holds only its seeds first .. first+seeds-1,
+  as a run with learning.first_seed=first would have written it."""
+  dst.mkdir()
+  cfg = json.loads((src / "config.json").read_text())
+  total, n_runs = cfg["learning"]["seeds"], len(cfg["run"])
+  cfg["learning"].update(seeds=seeds, first_seed=first)
+  (dst / "config.json").write_text(json.dumps(cfg))
+  shutil.copy(src / "manifest.json", dst / "manifest.json")
+  with np.load(src / "agents.npz") as f:
+    part = {k: f[k].reshape(n_runs, total, *f[k].shape[1:])[:, first:first + seeds]
+            for k in f.files}
+  np.savez(dst / "agents.npz", **{k: v.reshape(-1, *v.shape[2:]) for k, v in part.items()})
+
+
+def test_merge_rebuilds_a_grid_from_its_seed_ranges(tmp_path, capsys):
+  """`softdmp merge` of seeds 3..4 and 0..2 of the committed T-maze grid gives back its
+  agents.npz and summary.csv exactly; runs that differ in anything but their seed range,
+  ranges that overlap or leave a gap, and unfinished runs are refused with one message."""
+  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  a, b, out = tmp_path / "a", tmp_path / "b", tmp_path / "merged"
+  _seed_slice(committed, a, 0, 3)
+  _seed_slice(committed, b, 3, 2)
+  assert cli.main(["merge", str(b), str(a), "--out", str(out)]) == 0
+  assert (out / "summary.csv").read_bytes() == (committed / "summary.csv").read_bytes()
+  with np.load(out / "agents.npz") as m, np.load(committed / "agents.npz") as c:
+    assert sorted(m.files) == sorted(c.files)
+    for k in c.files:
+      np.testing.assert_array_equal(m[k], c[k])
+  merged = json.loads((out / "config.json").read_text())["learning"]
+  assert (merged["seeds"], merged["first_seed"]) == (5, 0)
+  assert cli.main(["merge", str(a), str(b), "--out", str(out)]) == 2
+  assert "not empty" in capsys.readouterr().err
+  c = tmp_path / "c"
+  _seed_slice(committed, c, 2, 3)
+  assert cli.main(["merge", str(a), str(c), "--out", str(tmp_path / "x")]) == 2
+  assert "overlap" in capsys.readouterr().err
+  cfg = json.loads((b / "config.json").read_text())
+  cfg["learning"]["alpha_minus"] = 0.025
+  (b / "config.json").write_text(json.dumps(cfg))
+  assert cli.main(["merge", str(a), str(b), "--out", str(tmp_path / "x")]) == 2
+  assert "learning.alpha_minus differs" in capsys.readouterr().err
+  (c / "agents.npz").rename(c / "agents.partial.npz")
+  assert cli.main(["merge", str(a), str(c), "--out", str(tmp_path / "x")]) == 2
+  assert "interrupted run" in capsys.readouterr().err
+
+
+def test_seed_ranges_and_method_selection(capsys):
+  """learning.first_seed=5 gives seeds 5.. the keys a larger grid gives them (so a later
+  run adds seeds); --methods keeps only those methods' configurations, checked by name."""
+  import jax
+
+  from softdmp_jax.random import sweep_seed_keys
+
+  ten = jax.random.key_data(sweep_seed_keys({"seed": 3, "seeds": 10}))
+  later = jax.random.key_data(sweep_seed_keys({"seed": 3, "seeds": 4, "first_seed": 5}))
+  np.testing.assert_array_equal(ten[5:9], later)
+  assert not np.array_equal(ten[:4], later)
+  cfg = load_config("umaze", ["learning.first_seed=5"], methods=["dmp", "softdmp_sep"])
+  assert cfg["learning"]["first_seed"] == 5
+  assert {r["method"] for r in cfg["run"]} == {"dmp", "softdmp_sep"} and len(cfg["run"]) == 6
+  assert cli.main(["sweep", "umaze", "--methods", "dmp,maxpain", "--dry-run"]) == 2
+  assert "unknown method 'maxpain'" in capsys.readouterr().err
+  assert cli.main(["sweep", "umaze", "--set", "learning.first_seed=-1", "--dry-run"]) == 2
+  assert "first_seed: must be >= 0" in capsys.readouterr().err

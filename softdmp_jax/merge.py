@@ -1,0 +1,123 @@
+"""Merge the seeds of finished maze sweeps into one results folder (`softdmp merge`).
+
+A grid of 5 seeds, and a later run of the same config with `learning.first_seed=5`, are the
+seeds 0..9 of one 10-seed grid: seed j's key is fold_in(key(seed), j) whatever the run's
+size (random.sweep_seed_keys). Merging checks that the runs differ in nothing but their seed
+range (and checkpoint cadence, which changes no result), that the ranges tile without a gap
+or an overlap, and that every run finished; then it lays the agents out as one sweep would
+(configuration after configuration, seeds in order within one) and draws the report.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import json
+import pathlib
+
+import numpy as np
+
+from softdmp_jax import results
+from softdmp_jax.report import redraw
+
+# [learning] keys that name a run's seed range or its checkpoints, not what it computes
+SEED_RANGE_KEYS = ("seeds", "first_seed", "checkpoint_every")
+
+
+class MergeError(ValueError):
+  """Runs that cannot be merged, with the reason."""
+
+
+def _load(folder: pathlib.Path) -> tuple[dict, dict, dict]:
+  if (folder / "agents.partial.npz").is_file() and not (folder / "agents.npz").is_file():
+    raise MergeError(f"{folder}: an interrupted run (agents.partial.npz); finish it with "
+                     "--resume before merging")
+  paths = [folder / n for n in ("config.json", "manifest.json", "agents.npz")]
+  missing = [p.name for p in paths if not p.is_file()]
+  if missing:
+    raise MergeError(f"{folder}: no {missing[0]}: not a finished maze sweep's folder")
+  cfg, manifest = (json.loads(p.read_text()) for p in paths[:2])
+  if cfg.get("experiment", {}).get("kind") != "maze_learning":
+    raise MergeError(f"{folder}: not a maze_learning sweep")
+  with np.load(paths[2]) as f:
+    agents = {k: f[k] for k in f.files}
+  return cfg, manifest, agents
+
+
+def _program(cfg: dict) -> dict:
+  """The config without its seed range: what two mergeable runs must share."""
+  learning = {k: v for k, v in cfg["learning"].items() if k not in SEED_RANGE_KEYS}
+  return {**cfg, "learning": learning}
+
+
+def _first_difference(a, b, where: str = "") -> str | None:
+  if isinstance(a, dict) and isinstance(b, dict):
+    for k in sorted(set(a) | set(b)):
+      if k not in a or k not in b:
+        return f"{where}{k} is in only one of them"
+      d = _first_difference(a[k], b[k], f"{where}{k}.")
+      if d:
+        return d
+    return None
+  return None if a == b else f"{where[:-1]} differs ({a!r} against {b!r})"
+
+
+def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
+  """Merge finished maze sweeps of one config over consecutive seed ranges into out_dir
+  (config.json, agents.npz, manifest.json naming the parts, then summary, claims and
+  figures by report.redraw). Raises MergeError naming the first reason it cannot."""
+  if len(folders) < 2:
+    raise MergeError("merge needs at least two results folders")
+  out_dir = pathlib.Path(out_dir)
+  if out_dir.exists() and any(out_dir.iterdir()):
+    raise MergeError(f"{out_dir}: exists and is not empty; merge into a new folder")
+  parts = []
+  for folder in map(pathlib.Path, folders):
+    cfg, manifest, agents = _load(folder)
+    first = cfg["learning"].get("first_seed", 0)  # older configs predate the key: seed 0..
+    parts.append((first, cfg["learning"]["seeds"], folder, cfg, manifest, agents))
+  parts.sort(key=lambda p: p[0])
+  base = parts[0]
+  for p in parts[1:]:
+    why = _first_difference(_program(base[3]), _program(p[3]))
+    if why:
+      raise MergeError(f"{base[2]} and {p[2]} are not one config: {why}")
+  for a, b in zip(parts, parts[1:]):
+    if b[0] != a[0] + a[1]:
+      kind = "overlap" if b[0] < a[0] + a[1] else "leave a gap"
+      raise MergeError(f"the seed ranges {a[0]}..{a[0] + a[1] - 1} ({a[2]}) and "
+                       f"{b[0]}..{b[0] + b[1] - 1} ({b[2]}) {kind}; merge needs consecutive "
+                       "ranges (learning.first_seed)")
+  n_steps = base[3]["learning"]["n_steps"]
+  for p in parts:
+    done = p[4].get("timing", {}).get("steps_done")
+    if done != n_steps:
+      raise MergeError(f"{p[2]}: ran {done} of {n_steps} steps; only finished runs merge")
+    if set(p[5]) != set(base[5]):
+      raise MergeError(f"{base[2]} and {p[2]} hold different arrays in agents.npz "
+                       f"({sorted(set(base[5]) ^ set(p[5]))})")
+  n_runs = len(base[3]["run"])
+
+  def by_run(x: np.ndarray, seeds: int) -> np.ndarray:
+    return x.reshape(n_runs, seeds, *x.shape[1:])
+
+  merged = {}
+  for k in base[5]:
+    blocks = [by_run(p[5][k], p[1]) for p in parts]
+    if len({b.shape[2:] for b in blocks}) > 1:
+      raise MergeError(f"agents.npz's {k} has other shapes in {base[2]} and {parts[-1][2]}")
+    m = np.concatenate(blocks, axis=1)
+    merged[k] = m.reshape(-1, *m.shape[2:])
+  seeds = sum(p[1] for p in parts)
+  cfg = {**base[3], "learning": {**base[3]["learning"], "seeds": seeds,
+                                 "first_seed": base[0]}}
+  out_dir.mkdir(parents=True, exist_ok=True)
+  results.save_json(out_dir / "config.json", cfg)
+  results.save_npz(out_dir / "agents.npz", **merged)
+  now = dt.datetime.now(dt.timezone.utc)
+  results.save_json(out_dir / "manifest.json", results.manifest(now, 0.0, {
+      "merged_from": [{"folder": str(p[2]), "first_seed": p[0], "seeds": p[1],
+                       "manifest": p[4]} for p in parts],
+      "timing": {"steps_done": n_steps, "agents": len(merged["labels"])}}))
+  log(f"merged seeds {base[0]}..{base[0] + seeds - 1} of {cfg['experiment']['name']} from "
+      f"{len(parts)} runs into {out_dir}/")
+  redraw(out_dir, log=log)
+  return out_dir

@@ -409,9 +409,6 @@ def test_patch_conv_equals_flax_conv(shape, stride):
   params = jax.tree.map(lambda p: p + 0.1, params)  # a nonzero bias too
   ref = nn.Conv(5, (3, 3), strides=(stride, stride), padding="SAME")
   np.testing.assert_allclose(ours.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-6)
-  frames = jax.random.randint(jax.random.key(2), x.shape, 0, 256).astype(jnp.uint8)
-  raw = PatchConv(5, 3, stride, divisor=255.0).apply(params, frames)  # patches cut in uint8
-  np.testing.assert_array_equal(raw, ours.apply(params, frames.astype(jnp.float32) / 255.0))
 
 
 def test_network_convs_share_parameters():

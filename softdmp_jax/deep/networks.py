@@ -38,15 +38,11 @@ def same_patches(x: jax.Array, size: int, stride: int) -> jax.Array:
 
 
 class PatchConv(nn.Module):
-  """A square SAME convolution as patches @ kernel; parameters as flax's nn.Conv's.
-  divisor: the input is raw integers (a uint8 camera); the patches are cut from them and then
-  converted and divided, the same numbers as dividing first, but the 9x larger patch array
-  of a replay minibatch is built in uint8, not float32 (docs/performance.md)."""
+  """A square SAME convolution as patches @ kernel; parameters as flax's nn.Conv's."""
 
   features: int
   size: int = 3
   stride: int = 1
-  divisor: float | None = None
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
@@ -55,8 +51,6 @@ class PatchConv(nn.Module):
                         (self.size, self.size, c, self.features))
     bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
     patches = same_patches(x, self.size, self.stride)
-    if self.divisor is not None:
-      patches = patches.astype(jnp.float32) / self.divisor
     return patches @ kernel.reshape(-1, self.features) + bias
 
 
@@ -89,11 +83,10 @@ class FusionQNet(nn.Module):
   def __call__(self, obs: dict) -> jax.Array:
     parts = []
     if "image" in obs:
-      patches = self.conv == "patches"
-      x = obs["image"] if patches else obs["image"].astype(jnp.float32) / 255.0
+      x = obs["image"].astype(jnp.float32) / 255.0
       for i, f in enumerate(self.conv_features):  # nn.Conv's own names: same init
-        conv = (PatchConv(f, 3, 2, 255.0 if i == 0 else None, name=f"Conv_{i}") if patches
-                else nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME", name=f"Conv_{i}"))
+        conv = (PatchConv(f, 3, 2, name=f"Conv_{i}") if self.conv == "patches" else
+                nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME", name=f"Conv_{i}"))
         x = nn.relu(conv(x))
       x = nn.max_pool(x, (2, 2), strides=(2, 2), padding="SAME")
       parts.append(x.reshape(x.shape[:-3] + (-1,)))

@@ -364,14 +364,14 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
                 "a": a["label"], "b": b["label"], **res})
     return res["outcome"]
 
-  def verdict_row(claim, text, outcomes, need=None, involved=()):
+  def verdict_row(claim, text, outcomes, need=None, involved=(), absent=()):
     out.append({"maze": maze, "claim": claim, "comparison": "VERDICT", "metric": "",
                 "a": "", "b": "", "difference": "", "ci95": "",
                 "outcome": _verdict(outcomes, need) if outcomes else "no data",
-                "evidence": evidence(involved), "detail": text})
+                "evidence": evidence(involved, absent), "detail": text})
 
-  def evidence(labels) -> str:
-    notes = []
+  def evidence(labels, absent=()) -> str:
+    notes = [f"{', '.join(absent)} not in this sweep"] if absent else []
     seeds = min((by_label[x]["seeds"] for x in labels), default=0)
     if seeds < MIN_SEEDS:
       notes.append(f"{seeds} seeds (< {MIN_SEEDS})")
@@ -394,7 +394,9 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
         for metric in METRICS:
           outcomes.append(add(1, f"{m} best vs {base}", best[m], best[base], metric))
   verdict_row(1, "SQL, softDMP-one and softDMP-sep (best eta each) have shorter episodes and "
-              "fewer collisions than DQN and DMP", outcomes, involved=set(involved))
+              "fewer collisions than DQN and DMP", outcomes, involved=set(involved),
+              absent=[m for m in ("dqn", "sql", "dmp", "softdmp_one", "softdmp_sep")
+                      if m not in best])
   # (2) sep beats one at the same eta
   ones = {r["eta"]: r for r in rows if r["method"] == "softdmp_one"}
   per_eta, involved = [], []

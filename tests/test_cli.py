@@ -317,3 +317,23 @@ def test_seed_ranges_and_method_selection(capsys):
   assert "unknown method 'maxpain'" in capsys.readouterr().err
   assert cli.main(["sweep", "umaze", "--set", "learning.first_seed=-1", "--dry-run"]) == 2
   assert "first_seed: must be >= 0" in capsys.readouterr().err
+
+
+def test_claims_name_the_methods_a_sweep_left_out():
+  """A sweep of some methods only (--methods) gets claim 1's verdict marked provisional,
+  naming the methods it lacks, not a verdict that reads as if DQN and SQL had been run."""
+  from softdmp_jax import report
+
+  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  cfg = json.loads((committed / "config.json").read_text())
+  seeds = cfg["learning"]["seeds"]
+  with np.load(committed / "agents.npz") as f:
+    agents = {k: f[k] for k in f.files if k != "labels"}
+  keep = [i for i, r in enumerate(cfg["run"]) if r["method"] in ("dmp", "softdmp_one")]
+  cfg = {**cfg, "run": [cfg["run"][i] for i in keep]}
+  per_run = {j: {k: v[i * seeds:(i + 1) * seeds] for k, v in agents.items()}
+             for j, i in enumerate(keep)}
+  rows, _ = report.summarize(cfg, per_run)
+  verdict = next(r for r in report.claims(cfg, per_run, rows, "tmaze")
+                 if r["claim"] == 1 and r["comparison"] == "VERDICT")
+  assert verdict["evidence"].startswith("provisional: dqn, sql, softdmp_sep not in this sweep")

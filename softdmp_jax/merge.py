@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import pathlib
+import time
 
 import numpy as np
 
@@ -66,14 +67,18 @@ def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
   figures by report.redraw). Raises MergeError naming the first reason it cannot."""
   if len(folders) < 2:
     raise MergeError("merge needs at least two results folders")
+  t, started = time.perf_counter(), dt.datetime.now(dt.timezone.utc)
   out_dir = pathlib.Path(out_dir)
   if out_dir.exists() and any(out_dir.iterdir()):
     raise MergeError(f"{out_dir}: exists and is not empty; merge into a new folder")
   parts = []
   for folder in map(pathlib.Path, folders):
     cfg, manifest, agents = _load(folder)
-    first = cfg["learning"].get("first_seed", 0)  # older configs predate the key: seed 0..
-    parts.append((first, cfg["learning"]["seeds"], folder, cfg, manifest, agents))
+    try:
+      first = cfg["learning"].get("first_seed", 0)  # older configs predate the key: seed 0..
+      parts.append((first, cfg["learning"]["seeds"], folder, cfg, manifest, agents))
+    except (KeyError, TypeError, AttributeError) as err:
+      raise MergeError(f"{folder}/config.json lacks learning.seeds ({err})") from None
   parts.sort(key=lambda p: p[0])
   base = parts[0]
   for p in parts[1:]:
@@ -112,11 +117,12 @@ def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
   out_dir.mkdir(parents=True, exist_ok=True)
   results.save_json(out_dir / "config.json", cfg)
   results.save_npz(out_dir / "agents.npz", **merged)
-  now = dt.datetime.now(dt.timezone.utc)
-  results.save_json(out_dir / "manifest.json", results.manifest(now, 0.0, {
-      "merged_from": [{"folder": str(p[2]), "first_seed": p[0], "seeds": p[1],
-                       "manifest": p[4]} for p in parts],
-      "timing": {"steps_done": n_steps, "agents": len(merged["labels"])}}))
+  # wall_time_s is the merge's own; each part's manifest keeps its run's
+  extra = {"merged_from": [{"folder": str(p[2]), "first_seed": p[0], "seeds": p[1],
+                            "manifest": p[4]} for p in parts],
+           "timing": {"steps_done": n_steps, "agents": len(merged["labels"])}}
+  results.save_json(out_dir / "manifest.json",
+                    results.manifest(started, time.perf_counter() - t, extra))
   log(f"merged seeds {base[0]}..{base[0] + seeds - 1} of {cfg['experiment']['name']} from "
       f"{len(parts)} runs into {out_dir}/")
   redraw(out_dir, log=log)

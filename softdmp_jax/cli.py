@@ -58,7 +58,7 @@ def _cmd_sweep(args) -> int:
   from softdmp_jax.tabular.mdp import MazeFormatError
 
   try:  # prepare: every config and input checked, before anything compiles
-    methods = args.methods.split(",") if args.methods else None
+    methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
     cfgs = [load_config(c, args.set or [], methods) for c in args.config]
     from softdmp_jax.sweeps import prepare
 

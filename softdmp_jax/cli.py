@@ -19,6 +19,7 @@ import argparse
 import json
 import sys
 
+from softdmp_jax.deep.networks import CONVS
 from softdmp_jax.envs.solvers import SOLVERS
 
 
@@ -235,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--buffer-size", type=int, default=None,
                   help="agents: transitions per replay buffer (default 10,000; does the step's "
                        "time depend on the buffers' size?)")
-  sp.add_argument("--conv", nargs="+", default=["auto"], choices=["auto", "patches", "lax"],
+  sp.add_argument("--conv", nargs="+", default=["auto"], choices=CONVS,
                   help="agents: convolution implementations to time (auto: patches on GPUs, "
                        "lax elsewhere); the first is reported, the others are baselines")
   sp.add_argument("--solver", nargs="+", default=["default"], choices=list(SOLVERS),

@@ -100,6 +100,11 @@ def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
       raise MergeError(f"{base[2]} and {p[2]} hold different arrays in agents.npz "
                        f"({sorted(set(base[5]) ^ set(p[5]))})")
   n_runs = len(base[3]["run"])
+  for p in parts:
+    wrong = [k for k, v in p[5].items() if v.ndim == 0 or v.shape[0] != n_runs * p[1]]
+    if "labels" not in p[5] or wrong:
+      raise MergeError(f"{p[2]}/agents.npz does not hold {n_runs} configurations x {p[1]} "
+                       f"seeds ({', '.join(wrong) or 'no labels'})")
 
   def by_run(x: np.ndarray, seeds: int) -> np.ndarray:
     return x.reshape(n_runs, seeds, *x.shape[1:])

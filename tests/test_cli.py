@@ -294,6 +294,11 @@ def test_merge_rebuilds_a_grid_from_its_seed_ranges(tmp_path, capsys):
   (b / "config.json").write_text(json.dumps(cfg))
   assert cli.main(["merge", str(a), str(b), "--out", str(tmp_path / "x")]) == 2
   assert "learning.alpha_minus differs" in capsys.readouterr().err
+  _seed_slice(committed, tmp_path / "d", 3, 2)  # seeds 3-4 again, with a truncated array
+  np.savez(tmp_path / "d" / "agents.npz",
+           **{**dict(np.load(tmp_path / "d" / "agents.npz")), "steps": np.zeros(2)})
+  assert cli.main(["merge", str(a), str(tmp_path / "d"), "--out", str(tmp_path / "x")]) == 2
+  assert "does not hold 17 configurations x 2 seeds (steps)" in capsys.readouterr().err
   (c / "agents.npz").rename(c / "agents.partial.npz")
   assert cli.main(["merge", str(a), str(c), "--out", str(tmp_path / "x")]) == 2
   assert "interrupted run" in capsys.readouterr().err

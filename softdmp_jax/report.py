@@ -301,23 +301,36 @@ MIN_SEEDS, MIN_SUCCESS = 10, 0.8
 
 
 def difference_ci(a: np.ndarray, b: np.ndarray, level: float = 0.95, n: int = 10_000,
-                  seed: int = 0) -> tuple[float, float, float]:
-  """mean(a) - mean(b) of two sets of per-seed values and its percentile-bootstrap interval
-  (seeds resampled within each set). NaN if either set is empty."""
+                  seed: int = 0, paired: bool = False) -> tuple[float, float, float]:
+  """mean(a) - mean(b) of two sets of per-seed values and its percentile-bootstrap interval.
+  Unpaired: seeds resampled within each set. paired: a[j] and b[j] come from the same seed
+  (the same PRNG key), so seeds are resampled jointly and the interval is that of the mean
+  per-seed difference; the seed's shared randomness then cancels. Non-finite values (pairs)
+  are dropped; NaN if nothing is left."""
   a, b = (np.asarray(x, np.float64) for x in (a, b))
-  a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+  if paired:
+    if a.shape != b.shape:
+      raise ValueError(f"paired per-seed values need one value per seed in each set, got "
+                       f"{a.shape} and {b.shape}")
+    keep = np.isfinite(a) & np.isfinite(b)
+    a, b = a[keep], b[keep]
+  else:
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
   if not len(a) or not len(b):
     return math.nan, math.nan, math.nan
   rng = np.random.default_rng(seed)
-  diffs = rng.choice(a, (n, len(a))).mean(1) - rng.choice(b, (n, len(b))).mean(1)
+  if paired:
+    diffs = (a - b)[rng.integers(0, len(a), (n, len(a)))].mean(1)
+  else:
+    diffs = rng.choice(a, (n, len(a))).mean(1) - rng.choice(b, (n, len(b))).mean(1)
   lo, hi = np.quantile(diffs, [(1 - level) / 2, (1 + level) / 2])
   return float(a.mean() - b.mean()), float(lo), float(hi)
 
 
-def compare(a: np.ndarray, b: np.ndarray) -> dict:
+def compare(a: np.ndarray, b: np.ndarray, paired: bool = False) -> dict:
   """Whether a is lower than b (both metrics are "lower is better"): "better" if the 95%
   interval of mean(a) - mean(b) lies below 0, "worse" if above, else "tie"."""
-  diff, lo, hi = difference_ci(a, b)
+  diff, lo, hi = difference_ci(a, b, paired=paired)
   outcome = ("better" if hi < 0 else "worse" if lo > 0 else "tie") if math.isfinite(diff) \
       else "no data"
   return {"difference": diff, "ci95": f"[{lo:.2f}, {hi:.2f}]", "outcome": outcome}
@@ -337,7 +350,8 @@ def _verdict(outcomes: list[str], need: int | None = None) -> str:
 
 def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
   """A verdict for each of the paper's Fig 7 claims on one maze, from per-seed averages over
-  learning, with every comparison it rests on (a 95% bootstrap interval of the difference).
+  learning, with every comparison it rests on (a 95% bootstrap interval of the difference,
+  paired by seed).
 
   The claims: (1) SQL and the softDMPs (each at its best eta) beat DQN and DMP on step length
   and collisions; (2) softDMP-sep beats softDMP-one at most etas; (3) the best eta per method
@@ -359,7 +373,9 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
   out = []
 
   def add(claim, comparison, a, b, metric):
-    res = compare(seeds_of[a["label"]][metric], seeds_of[b["label"]][metric])
+    # paired: seed j of every configuration ran from the same key (the same initial networks
+    # and exploration draws), and the seed decides much of the outcome (docs/reproduction.md)
+    res = compare(seeds_of[a["label"]][metric], seeds_of[b["label"]][metric], paired=True)
     out.append({"maze": maze, "claim": claim, "comparison": comparison, "metric": metric,
                 "a": a["label"], "b": b["label"], **res})
     return res["outcome"]

@@ -234,6 +234,15 @@ def test_claims_get_verdicts_with_their_evidence(tmp_path):
   assert compare(low, high)["outcome"] == "better"
   assert compare(high, low)["outcome"] == "worse"
   assert compare(low, low + rng.normal(0, 5, 12))["outcome"] == "tie"
+  # a seed effect shared by both sets hides a small gap unless the seeds are paired
+  shared = rng.normal(0, 50, 12)
+  a, b = shared + rng.normal(0, 0.5, 12), shared + 5 + rng.normal(0, 0.5, 12)
+  assert compare(a, b)["outcome"] == "tie"
+  assert compare(a, b, paired=True)["outcome"] == "better"
+  a[3] = np.nan  # a pair with a missing value is dropped, not the whole comparison
+  assert compare(a, b, paired=True)["outcome"] == "better"
+  with pytest.raises(ValueError, match="one value per seed"):
+    compare(a, b[:5], paired=True)
   assert _verdict(["better", "better"]) == "supported"
   assert _verdict(["better", "tie"]) == "inconclusive"
   assert _verdict(["better", "worse"]) == "mixed"

@@ -16,7 +16,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from softdmp_jax.deep.networks import CONVS
@@ -106,11 +105,11 @@ def _cmd_redraw(args) -> int:
 
 def _cmd_merge(args) -> int:
   from softdmp_jax.envs.layout import LayoutError
-  from softdmp_jax.merge import MergeError, merge_seeds
+  from softdmp_jax.merge import merge_seeds
 
   try:
     merge_seeds(args.folder, args.out)
-  except (MergeError, LayoutError, json.JSONDecodeError) as err:
+  except (FileNotFoundError, ValueError, LayoutError) as err:  # MergeError, bad JSON: ValueError
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   return 0

@@ -15,7 +15,7 @@ import numpy as np
 
 from softdmp_jax import plots, results
 from softdmp_jax.envs.layout import load_layout
-from softdmp_jax.policies import is_maxpain
+from softdmp_jax.policies import METHODS, is_maxpain
 
 # Methods in the order of the paper's legends; the first three carry an eta grid.
 METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
@@ -38,14 +38,20 @@ def plotted_episodes(count: np.ndarray, cap: int) -> tuple[int, slice]:
   return common, slice(common - max(1, common // 4), common)
 
 
+def split_runs(agents: dict, seeds: int, runs) -> dict[int, dict]:
+  """agents.npz's arrays (configurations x seeds on the leading axis, run-major) per
+  configuration: {j: {name: array[seeds, ...]}} for the j-th run index of `runs`."""
+  return {j: {k: v[i * seeds:(i + 1) * seeds] for k, v in agents.items()}
+          for j, i in enumerate(runs)}
+
+
 def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[list, list]:
   """summary.csv, claims.csv (the paper's claims: `claims`) and the figures of one maze
   sweep; returns (best rows, names of the files besides summary.csv)."""
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   # files written before the diagnostics lack them: their summary keeps its old columns
   fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added",) if k in agents]
-  per_run = {i: {k: agents[k][i * seeds:(i + 1) * seeds] for k in fields}
-             for i in range(len(cfg["run"]))}
+  per_run = split_runs({k: agents[k] for k in fields}, seeds, range(len(cfg["run"])))
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
   verdicts = claims(cfg, per_run, rows, layout.name)
@@ -403,16 +409,16 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
 
   # (1) SQL and the softDMPs beat DQN and DMP
   outcomes, involved = [], []
-  for m in ("sql", "softdmp_one", "softdmp_sep"):
-    for base in ("dqn", "dmp"):
+  hard = ("dqn", "dmp")  # the methods at infinite etas; the paper's soft ones should beat them
+  for m in (m for m in METHODS if m not in hard):
+    for base in hard:
       if m in best and base in best:
         involved += [best[m]["label"], best[base]["label"]]
         for metric in METRICS:
           outcomes.append(add(1, f"{m} best vs {base}", best[m], best[base], metric))
   verdict_row(1, "SQL, softDMP-one and softDMP-sep (best eta each) have shorter episodes and "
               "fewer collisions than DQN and DMP", outcomes, involved=set(involved),
-              absent=[m for m in ("dqn", "sql", "dmp", "softdmp_one", "softdmp_sep")
-                      if m not in best])
+              absent=[m for m in METHODS if m not in best])
   # (2) sep beats one at the same eta
   ones = {r["eta"]: r for r in rows if r["method"] == "softdmp_one"}
   per_eta, involved = [], []

@@ -345,8 +345,7 @@ def test_claims_name_the_methods_a_sweep_left_out():
     agents = {k: f[k] for k in f.files if k != "labels"}
   keep = [i for i, r in enumerate(cfg["run"]) if r["method"] in ("dmp", "softdmp_one")]
   cfg = {**cfg, "run": [cfg["run"][i] for i in keep]}
-  per_run = {j: {k: v[i * seeds:(i + 1) * seeds] for k, v in agents.items()}
-             for j, i in enumerate(keep)}
+  per_run = report.split_runs(agents, seeds, keep)
   rows, _ = report.summarize(cfg, per_run)
   verdict = next(r for r in report.claims(cfg, per_run, rows, "tmaze")
                  if r["claim"] == 1 and r["comparison"] == "VERDICT")

@@ -394,6 +394,8 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
 
   def evidence(labels, absent=()) -> str:
     notes = [f"{', '.join(absent)} not in this sweep"] if absent else []
+    if not labels:  # nothing to compare: say what is missing, not "0 seeds"
+      return "no data: " + "; ".join(notes or ["no configuration to compare"])
     seeds = min((by_label[x]["seeds"] for x in labels), default=0)
     if seeds < MIN_SEEDS:
       notes.append(f"{seeds} seeds (< {MIN_SEEDS})")
@@ -432,7 +434,8 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
   verdict_row(2, "softDMP-sep beats softDMP-one on both metrics at most etas "
               f"({per_eta.count('better')} of {len(per_eta)} etas better, "
               f"{per_eta.count('worse')} worse)", per_eta, need=len(per_eta) // 2 + 1,
-              involved=set(involved))
+              involved=set(involved),
+              absent=[m for m in ("softdmp_one", "softdmp_sep") if m not in best])
   # (3) the best eta per method
   for m, paper in PAPER_BEST_ETA.items():
     if m not in best or maze not in paper:

@@ -347,6 +347,9 @@ def test_claims_name_the_methods_a_sweep_left_out():
   cfg = {**cfg, "run": [cfg["run"][i] for i in keep]}
   per_run = report.split_runs(agents, seeds, keep)
   rows, _ = report.summarize(cfg, per_run)
-  verdict = next(r for r in report.claims(cfg, per_run, rows, "tmaze")
-                 if r["claim"] == 1 and r["comparison"] == "VERDICT")
-  assert verdict["evidence"].startswith("provisional: dqn, sql, softdmp_sep not in this sweep")
+  verdicts = {r["claim"]: r for r in report.claims(cfg, per_run, rows, "tmaze")
+              if r["comparison"] == "VERDICT"}
+  assert verdicts[1]["evidence"].startswith("provisional: dqn, sql, softdmp_sep not in this sweep")
+  # nothing to compare for claim 2: it names what is missing, not "0 seeds"
+  assert verdicts[2]["outcome"] == "no data"
+  assert verdicts[2]["evidence"] == "no data: softdmp_sep not in this sweep"

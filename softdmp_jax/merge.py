@@ -43,9 +43,15 @@ def _load(folder: pathlib.Path) -> tuple[dict, dict, dict]:
   return cfg, manifest, agents
 
 
+# [learning] keys added after results were committed, with the value every run before them
+# had: a config written before the key counts as having it (not as a different program)
+ADDED_LATER = {"updates_per_step": 1}
+
+
 def _program(cfg: dict) -> dict:
   """The config without its seed range: what two mergeable runs must share."""
-  learning = {k: v for k, v in cfg["learning"].items() if k not in SEED_RANGE_KEYS}
+  learning = {k: v for k, v in {**ADDED_LATER, **cfg["learning"]}.items()
+              if k not in SEED_RANGE_KEYS}
   return {**cfg, "learning": learning}
 
 

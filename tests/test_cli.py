@@ -299,6 +299,15 @@ def test_merge_rebuilds_a_grid_from_its_seed_ranges(tmp_path, capsys):
   assert cli.main(["merge", str(a), str(c), "--out", str(tmp_path / "x")]) == 2
   assert "overlap" in capsys.readouterr().err
   cfg = json.loads((b / "config.json").read_text())
+  # a key added after a run was written has the value that run had: that is the same program
+  cfg["learning"]["updates_per_step"] = 1
+  (b / "config.json").write_text(json.dumps(cfg))
+  assert cli.main(["merge", str(a), str(b), "--out", str(tmp_path / "y")]) == 0
+  cfg["learning"]["updates_per_step"] = 2
+  (b / "config.json").write_text(json.dumps(cfg))
+  assert cli.main(["merge", str(a), str(b), "--out", str(tmp_path / "x")]) == 2
+  assert "learning.updates_per_step differs (1 against 2)" in capsys.readouterr().err
+  cfg["learning"]["updates_per_step"] = 1
   cfg["learning"]["alpha_minus"] = 0.025
   (b / "config.json").write_text(json.dumps(cfg))
   assert cli.main(["merge", str(a), str(b), "--out", str(tmp_path / "x")]) == 2

@@ -176,7 +176,7 @@ def test_policies_take_the_learner_static_or_traced():
     learner_of("ddqn")
 
 
-def _one_hot_qvi_run(methods, n_steps, robots=1):
+def _one_hot_qvi_run(methods, n_steps, robots=1, updates_per_step=1):
   """The deep learner with a one-hot linear "network" on a 5x5 grid world with walls (bumps
   -0.1, goal +1), uniform behaviour (epsilon 1), replay 64, minibatch 8, target copied every
   step. Returns (state, per method its modules' max error against exact soft QVI of the
@@ -189,7 +189,7 @@ def _one_hot_qvi_run(methods, n_steps, robots=1):
   env = GridEnv(mdp, max_episode_steps=100)
   cfg = DeepConfig(n_steps=n_steps, chunk_steps=n_steps, buffer_size=64, batch_size=8,
                    min_replay=8, target_every=1, explore_steps=1, max_episodes=10,
-                   robots=robots)
+                   robots=robots, updates_per_step=updates_per_step)
   trainer = make_train(env, cfg, network=OneHotLinearQ(env.num_actions))
   one = lambda x: jnp.full(1, x)
   rates = dict(alpha=0.5, alpha_minus=0.5, gamma=0.9, gamma_plus=0.9, gamma_minus=0.9,
@@ -255,6 +255,20 @@ def test_robots_per_agent_feed_one_learner_to_exact_qvi():
   acted = np.asarray(state.diag.value_n).sum(1)
   np.testing.assert_array_equal(acted, robots * n)
   assert 0 < int(state.diag.acted_plus[1]) <= acted[1]
+
+
+def test_updates_per_step_give_each_transition_its_update():
+  """`learning.updates_per_step`: with 4 robots and 4 updates a step the learner gets the
+  paper's one update per transition, and reaches exact soft QVI in a quarter of the control
+  steps that one update a step needs (above: 20,000). The same 5,000 steps with one update
+  each stay far off. Seen: 6e-5 against 3e-2."""
+  n, robots = 5_000, 4
+  fast, fast_err = _one_hot_qvi_run(["sql 2"], n, robots, updates_per_step=4)
+  slow, slow_err = _one_hot_qvi_run(["sql 2"], n, robots)
+  assert max(fast_err[0]) < 1e-3 < max(slow_err[0]), (fast_err, slow_err)
+  # 4 updates every step once the buffer holds min_replay (8 transitions: 2 steps of 4 robots)
+  np.testing.assert_array_equal(np.asarray(fast.diag.updates)[0, 0], 4 * (n - 1))
+  np.testing.assert_array_equal(np.asarray(slow.diag.updates)[0, 0], n - 1)
 
 
 def test_huber_gradient_is_exact_for_any_delta():

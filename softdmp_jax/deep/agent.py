@@ -121,6 +121,9 @@ class DeepConfig:
                      one_of(*CONVS))
   robots: int = option(1, "robots per agent, each adding its transition to the agent's "
                        "buffers every control step (1: the paper's setting)", positive_int)
+  updates_per_step: int = option(1, "minibatch updates per module each training step (with "
+                                 "robots = R, R of them keep the paper's one update per "
+                                 "transition)", positive_int)
 
   def __post_init__(self):
     check_fields(self)
@@ -370,11 +373,16 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
     return agent.replace(params=params, opt=opt, key=key,
                          loss=jnp.where(ready, loss, agent.loss), diag=diag)
 
+  def learn_all(state: AgentState, hp: DeepHParams) -> AgentState:
+    if config.updates_per_step == 1:  # the program as it was before the option
+      return jax.vmap(learn)(state, hp)
+    return jax.lax.fori_loop(0, config.updates_per_step,
+                             lambda _, s: jax.vmap(learn)(s, hp), state)
+
   def batch_step(state: AgentState, hp: DeepHParams) -> AgentState:
     state = jax.vmap(act)(state, hp)
     t = state.t[0]  # shared by the batch: the branches below are real branches
-    state = jax.lax.cond(t % config.train_every == 0, jax.vmap(learn), lambda s, _: s,
-                         state, hp)
+    state = jax.lax.cond(t % config.train_every == 0, learn_all, lambda s, _: s, state, hp)
     return jax.lax.cond(t % config.target_every == 0,
                         lambda s: s.replace(target=s.params), lambda s: s, state)
 

@@ -17,6 +17,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from softdmp_jax import results
+from softdmp_jax.config import first_difference
 
 
 class CheckpointError(RuntimeError):
@@ -104,10 +105,10 @@ class SweepCheckpoints:
     if step is None:
       raise CheckpointError(f"{self.folder}: no checkpoint to resume from")
     saved = json.loads((self.folder / "config.json").read_text())
-    if saved != self.cfg:
-      diff = sorted(k for k in set(saved) | set(self.cfg) if saved.get(k) != self.cfg.get(k))
-      raise CheckpointError(f"{self.folder}: saved with another config (sections differing: "
-                            f"{', '.join(diff)}); rerun without --resume to start over")
+    why = first_difference(saved, self.cfg)
+    if why:
+      raise CheckpointError(f"{self.folder}: saved with another config ({why}); rerun "
+                            "without --resume to start over")
     like_stored = _to_storable(like)
     if self._own_files:
       with np.load(self._npz(step)) as f:

@@ -393,6 +393,26 @@ def _check_runs(where: str, runs) -> list[dict]:
 JOINT_ENV_EXEMPT = ("maze",)
 
 
+def first_difference(a, b, where: str = "") -> str | None:
+  """Where two resolved configs (JSON-like) first differ, as "learning.alpha differs (0.025
+  against 0.03)", or None if they are equal. Used wherever a saved config must match."""
+  if isinstance(a, dict) and isinstance(b, dict):
+    for k in sorted(set(a) | set(b)):
+      if k not in a or k not in b:
+        return f"{where}{k} is in only one of them"
+      d = first_difference(a[k], b[k], f"{where}{k}.")
+      if d:
+        return d
+    return None
+  if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+    for i, (x, y) in enumerate(zip(a, b)):
+      d = first_difference(x, y, f"{where}{i}.")
+      if d:
+        return d
+    return None
+  return None if a == b else f"{where[:-1]} differs ({a!r} against {b!r})"
+
+
 def joint_problem(cfgs: list[dict]) -> str | None:
   """Why these maze-learning configs cannot run as one program, or None if they can: they
   must differ only in [env].maze, [experiment], [[run]] and per-agent hyperparameters

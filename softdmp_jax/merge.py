@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from softdmp_jax import results
+from softdmp_jax.config import first_difference
 from softdmp_jax.report import redraw
 
 # [learning] keys that name a run's seed range or its checkpoints, not what it computes
@@ -55,18 +56,6 @@ def _program(cfg: dict) -> dict:
   return {**cfg, "learning": learning}
 
 
-def _first_difference(a, b, where: str = "") -> str | None:
-  if isinstance(a, dict) and isinstance(b, dict):
-    for k in sorted(set(a) | set(b)):
-      if k not in a or k not in b:
-        return f"{where}{k} is in only one of them"
-      d = _first_difference(a[k], b[k], f"{where}{k}.")
-      if d:
-        return d
-    return None
-  return None if a == b else f"{where[:-1]} differs ({a!r} against {b!r})"
-
-
 def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
   """Merge finished maze sweeps of one config over consecutive seed ranges into out_dir
   (config.json, agents.npz, manifest.json naming the parts, then summary, claims and
@@ -88,7 +77,7 @@ def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
   parts.sort(key=lambda p: p[0])
   base = parts[0]
   for p in parts[1:]:
-    why = _first_difference(_program(base[3]), _program(p[3]))
+    why = first_difference(_program(base[3]), _program(p[3]))
     if why:
       raise MergeError(f"{base[2]} and {p[2]} are not one config: {why}")
   for a, b in zip(parts, parts[1:]):

@@ -507,3 +507,21 @@ def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke)
     assert (tmp_path / name / "scatter.png").is_file()
     assert not (tmp_path / name / "agents.partial.npz").exists()
   assert not (tmp_path / "smoke_maze+smoke_tmaze").exists()  # the shared checkpoints are gone
+
+
+def test_resume_with_another_config_names_the_first_difference(tmp_path):
+  """A checkpoint saved under one config refuses to resume under another, naming the first
+  key that differs (even inside a joint sweep's list of configs), before anything loads."""
+  from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
+
+  cfg = {"joint": [{"learning": {"alpha": 0.025, "seeds": 5}}, {"learning": {"alpha": 0.03}}]}
+  state = {"x": jnp.arange(3.0)}
+  ckpt = SweepCheckpoints(tmp_path / "checkpoint", cfg)
+  ckpt.save(1, state)
+  ckpt.close()
+  step, back = SweepCheckpoints(tmp_path / "checkpoint", cfg).restore(state)
+  assert step == 1 and np.array_equal(back["x"], state["x"])
+  other = {"joint": [cfg["joint"][0], {"learning": {"alpha": 0.02}}]}
+  with pytest.raises(CheckpointError, match=r"joint\.1\.learning\.alpha differs \(0\.03 "
+                                            r"against 0\.02\)"):
+    SweepCheckpoints(tmp_path / "checkpoint", other).restore(state)

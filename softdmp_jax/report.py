@@ -319,16 +319,15 @@ def difference_ci(a: np.ndarray, b: np.ndarray, level: float = 0.95, n: int = 10
       raise ValueError(f"paired per-seed values need one value per seed in each set, got "
                        f"{a.shape} and {b.shape}")
     keep = np.isfinite(a) & np.isfinite(b)
-    a, b = a[keep], b[keep]
-  else:
-    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if not keep.any():
+      return math.nan, math.nan, math.nan
+    lo, hi = bootstrap_ci(a[keep] - b[keep], level, n, seed)  # the mean per-seed difference
+    return float(a[keep].mean() - b[keep].mean()), lo, hi
+  a, b = a[np.isfinite(a)], b[np.isfinite(b)]
   if not len(a) or not len(b):
     return math.nan, math.nan, math.nan
   rng = np.random.default_rng(seed)
-  if paired:
-    diffs = (a - b)[rng.integers(0, len(a), (n, len(a)))].mean(1)
-  else:
-    diffs = rng.choice(a, (n, len(a))).mean(1) - rng.choice(b, (n, len(b))).mean(1)
+  diffs = rng.choice(a, (n, len(a))).mean(1) - rng.choice(b, (n, len(b))).mean(1)
   lo, hi = np.quantile(diffs, [(1 - level) / 2, (1 + level) / 2])
   return float(a.mean() - b.mean()), float(lo), float(hi)
 

@@ -1,11 +1,13 @@
 """Tabular MDPs and exact QVI against float64 NumPy references and the paper's closed forms."""
+import collections
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from softdmp_jax.tabular import mdp as mdps
-from softdmp_jax.tabular.qvi import q_value_iteration
+from softdmp_jax.tabular.qvi import greedy_steps_to_goal, q_value_iteration
 from softdmp_jax.tabular.reference import q_value_iteration_np
 
 INF = float("inf")
@@ -146,3 +148,62 @@ def test_next_state_is_derived_or_checked(grid):
   np.testing.assert_allclose(q_value_iteration(rebuilt, 1.0, 0.9).q,
                              q_value_iteration(dense, 1.0, 0.9).q, atol=1e-6)
   jax.tree.map(lambda x: 0, grid)  # placeholder leaves (tree maps, in_axes) are not checked
+
+
+def _bfs_steps(next_state, absorbing, start):
+  """Fewest moves from start to an absorbing state (breadth-first search)."""
+  dist, queue = {int(start): 0}, collections.deque([int(start)])
+  while queue:
+    s = queue.popleft()
+    if absorbing[s]:
+      return dist[s]
+    for t in map(int, next_state[s]):
+      if t not in dist:
+        dist[t] = dist[s] + 1
+        queue.append(t)
+  raise AssertionError("the goal is unreachable")
+
+
+def _greedy_np(next_state, absorbing, start, q, max_steps):
+  s = int(start)
+  for step in range(max_steps + 1):
+    if absorbing[s]:
+      return step
+    s = int(next_state[s, int(np.argmax(q[s]))])
+  return -1
+
+
+def test_greedy_on_the_mean_backup_parks_away_from_the_goal():
+  """A 27x27 U-maze with the Turtlebot task's rewards (bump -0.5, goal +5, gamma 0.99): acting
+  greedily on Q*_eta reaches the goal by the shortest path at eta = +inf, and never at eta =
+  0, whose fixed point is the uniform walk's value; without the wall penalty it does. The
+  rollout is checked against a NumPy one on the float64 reference's Q, under jit and vmap."""
+  etas = jnp.asarray([0.0, 1.0, INF])
+  rollout = jax.jit(jax.vmap(greedy_steps_to_goal, in_axes=(None, 0, None)), static_argnums=2)
+  steps = {}
+  for bump in (-0.5, 0.0):
+    m = mdps.grid_maze(mdps.scaled_umaze_text(3), bump_reward=bump, goal_reward=5.0)
+    ns, ab = np.asarray(m.next_state), np.asarray(m.absorbing)
+    res = q_value_iteration(m, etas, 0.99, tol=1e-6, max_iters=20_000)
+    steps[bump] = [int(x) for x in rollout(m, res.q, 500)]
+    ref = [_greedy_np(ns, ab, m.start, q_value_iteration_np(
+        m.transitions, m.rewards, m.absorbing, float(e), 0.99, tol=1e-9, max_iters=20_000)[0],
+        500) for e in etas]
+    assert steps[bump] == ref
+    shortest = _bfs_steps(ns, ab, m.start)
+  assert shortest == 16
+  assert steps[-0.5][0] == -1 and steps[-0.5][2] == shortest
+  assert steps[0.0] == [shortest] * 3
+  assert 0 < steps[-0.5][1] <= 2 * shortest  # eta 1 still finds the goal, by a longer way
+
+
+def test_scaled_umaze_is_the_grid_world_at_scale_one():
+  assert mdps.read_grid(mdps.scaled_umaze_text(1))[1] == list(mdps.grid_maze().layout)
+  with pytest.raises(ValueError, match="positive int"):
+    mdps.scaled_umaze_text(0)
+
+
+def test_greedy_steps_needs_a_deterministic_mdp(chain):
+  stochastic = chain.replace(next_state=None)
+  with pytest.raises(ValueError, match="deterministic"):
+    greedy_steps_to_goal(stochastic, jnp.zeros((21, 3)), 10)

@@ -210,6 +210,22 @@ def grid_maze(path_or_text: str | os.PathLike = "gridworld_umaze_9x9", bump_rewa
                         cells=tuple(cells), action_names=GRID_ACTIONS)
 
 
+def scaled_umaze_text(scale: int) -> str:
+  """The 9x9 U-maze grid world's layout (mazes/gridworld_umaze_9x9.txt) with every length
+  times `scale`: a divider `scale` cells wide from row `scale` to row 6 scale - 1 (gaps of
+  `scale` rows above it and 3 scale below), start and goal on either side of it in row
+  4 scale. For `grid_maze`: a family of the same maze whose
+  shortest path grows with `scale` (6, 11, 16, ... moves), to see how an operator's greedy
+  policy scales with the distance to the goal (docs/reproduction.md)."""
+  if not isinstance(scale, int) or isinstance(scale, bool) or scale < 1:
+    raise ValueError(f"scale must be a positive int, got {scale!r}")
+  n = 9 * scale
+  rows = [["#" if 4 * scale <= c < 5 * scale and scale <= r < 6 * scale else "." for c in range(n)]
+          for r in range(n)]
+  rows[4 * scale][4 * scale - 1], rows[4 * scale][5 * scale] = "S", "G"
+  return "\n".join("".join(r) for r in rows)
+
+
 def chain(n_states: int = 21, edge_reward: float = -0.1) -> TabularMDP:
   """The 1 x n chain of Fig 5: actions left, right, stop; a move past an end stays.
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import chex
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -168,3 +169,38 @@ def _qvi_impl(mdp, eta, gamma, tol, max_iters, chunk, check_every) -> QVIResult:
       (lanes(eta), lanes(gamma)))
   unflat = lambda x: x.reshape((-1,) + x.shape[2:])[:n].reshape(batch + x.shape[2:])
   return QVIResult(q=unflat(q), v=unflat(v), iterations=unflat(iters), residual=unflat(res))
+
+
+def greedy_steps_to_goal(mdp: TabularMDP, q: jax.Array, max_steps: int) -> jax.Array:
+  """Steps the greedy policy argmax_a Q(s, a) takes from `mdp.start` to an absorbing state,
+  or -1 if it has not reached one within `max_steps` (a deterministic MDP only).
+
+  What acting greedily on a backup's fixed point does (the "greedy" reading of the behaviour
+  policy, `learning.behaviour`, of [softDMP] Section IV.B at the Gazebo experiment's eta = 0
+  for SQL, Section V.B): the mean operator's Q*_0 is the uniform walk's value, and acting
+  greedily on it is one policy improvement over that walk, which can park in open space
+  away from the goal (docs/reproduction.md, "SQL at eta = 0 acting greedily").
+  Ties go to the first action, as `jnp.argmax` breaks them. Pure and jit-able; vmap over `q`.
+
+  Args:
+    mdp: a deterministic MDP (`mdp.next_state` set).
+    q: [S, A] action values.
+    max_steps: the rollout's length (static).
+
+  Returns:
+    int32 scalar: the number of steps, or -1.
+  """
+  if mdp.next_state is None:
+    raise ValueError("greedy_steps_to_goal needs a deterministic MDP (mdp.next_state set)")
+  chex.assert_rank(q, 2)
+  chex.assert_shape(q, (mdp.num_states, mdp.num_actions))
+
+  def step(carry, _):
+    s, steps = carry
+    arrived = mdp.absorbing[s]
+    s_next = jnp.where(arrived, s, mdp.next_state[s, jnp.argmax(q[s])])
+    return (s_next, steps + jnp.where(arrived, 0, 1)), None
+
+  (s, steps), _ = jax.lax.scan(step, (jnp.asarray(mdp.start, jnp.int32), jnp.int32(0)), None,
+                               length=max_steps)
+  return jnp.where(mdp.absorbing[s], steps, -1).astype(jnp.int32)

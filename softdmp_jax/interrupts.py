@@ -9,8 +9,10 @@ import threading
 class StopAfterChunk:
   """While active, the first SIGINT or SIGTERM only sets `requested`: the chunk running on
   the device finishes (it has donated its input state, so stopping inside it would lose the
-  grid) and the training loop stops after it. A second signal raises KeyboardInterrupt at
-  once. Outside the main thread, where Python cannot take signals, it does nothing."""
+  grid) and the training loop stops after it. A second signal raises KeyboardInterrupt,
+  skipping the save: Python runs a signal handler only between bytecodes, so it too takes
+  effect once the running chunk returns (a compiled chunk cannot be cut short). Outside the
+  main thread, where Python cannot take signals, it does nothing."""
 
   def __init__(self, log=print):
     self.signals = (signal.SIGINT, signal.SIGTERM)
@@ -20,7 +22,8 @@ class StopAfterChunk:
     if self.requested:
       raise KeyboardInterrupt
     self.requested = True
-    self.log(f"  {signal.Signals(signum).name}: stopping after this chunk (again to stop now)")
+    self.log(f"  {signal.Signals(signum).name}: stopping after this chunk and saving it "
+             "(again: stop without saving, also once this chunk returns)")
 
   def __enter__(self):
     if threading.current_thread() is threading.main_thread():

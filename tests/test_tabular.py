@@ -190,7 +190,7 @@ def test_greedy_on_the_mean_backup_parks_away_from_the_goal():
         m.transitions, m.rewards, m.absorbing, float(e), 0.99, tol=1e-9, max_iters=20_000)[0],
         500) for e in etas]
     assert steps[bump] == ref
-    shortest = _bfs_steps(ns, ab, m.start)
+  shortest = _bfs_steps(ns, ab, m.start)  # the walls are the same at either bump reward
   assert shortest == 16
   assert steps[-0.5][0] == -1 and steps[-0.5][2] == shortest
   assert steps[0.0] == [shortest] * 3

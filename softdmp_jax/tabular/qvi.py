@@ -175,12 +175,13 @@ def greedy_steps_to_goal(mdp: TabularMDP, q: jax.Array, max_steps: int) -> jax.A
   """Steps the greedy policy argmax_a Q(s, a) takes from `mdp.start` to an absorbing state,
   or -1 if it has not reached one within `max_steps` (a deterministic MDP only).
 
-  What acting greedily on a backup's fixed point does (the "greedy" reading of the behaviour
-  policy, `learning.behaviour`, of [softDMP] Section IV.B at the Gazebo experiment's eta = 0
-  for SQL, Section V.B): the mean operator's Q*_0 is the uniform walk's value, and acting
-  greedily on it is one policy improvement over that walk, which can park in open space
-  away from the goal (docs/reproduction.md, "SQL at eta = 0 acting greedily").
-  Ties go to the first action, as `jnp.argmax` breaks them. Pure and jit-able; vmap over `q`.
+  It shows what acting greedily on a backup's fixed point does: the `greedy` reading
+  (`learning.behaviour`) of [softDMP] Section IV.B's behaviour policy, for SQL at eta = 0 as
+  in Section V.B. The mean operator's Q*_0 is the uniform walk's value, and acting greedily
+  on it is one policy improvement over that walk, which can stop in open space away from the
+  goal (docs/reproduction.md, "Why, exactly: greedy acting on the mean backup's fixed point
+  parks"). Ties go to the first action, as `jnp.argmax` breaks them. Pure and jit-able;
+  vmap over `q`.
 
   Args:
     mdp: a deterministic MDP (`mdp.next_state` set).

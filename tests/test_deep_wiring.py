@@ -21,12 +21,16 @@ INF = float("inf")
 BATCH = 8
 
 
-@pytest.fixture(scope="module")
-def trainer():
+def _tiny_trainer(separate_buffers=True):
   env = make_env("umaze", image_size=None, obs_keys=("lidar",), n_beams=8, final_obs=True)
   cfg = DeepConfig(n_steps=40, chunk_steps=40, buffer_size=64, batch_size=BATCH, min_replay=16,
                    explore_steps=10, hidden=16)
-  return make_train(env, cfg)
+  return make_train(env, cfg, separate_buffers=separate_buffers)
+
+
+@pytest.fixture(scope="module")
+def trainer():
+  return _tiny_trainer()
 
 
 @functools.lru_cache(maxsize=None)
@@ -131,6 +135,32 @@ def test_acting_readings():
   boltz = behaviour_probs("sql", q[:, :, None], hp.replace(eta=hp.eta[:, None]),
                           acting_etas(2, hp.eta, 0.1)[:, None])[:, 0]
   np.testing.assert_allclose(boltz, ops.soft_policy(q[0], 10.0), rtol=1e-6)
+
+
+def test_one_buffer_trainer_is_the_two_buffer_one_without_sep(trainer):
+  """Without softDMP-sep agents the negative buffers stay empty, so a trainer that does not
+  allocate them runs the same agents step for step on half the replay; given a softDMP-sep
+  agent it refuses at init."""
+  init, _, chunk, _ = _jitted(trainer)
+  one = _tiny_trainer(separate_buffers=False)
+  init1, _, chunk1, _ = _jitted(one)
+  one_seed = dict(epsilon=jnp.full(1, 0.05))
+  hp = stack_hparams([hparams_for("dqn", **one_seed), hparams_for("sql", eta=0.0, **one_seed),
+                      hparams_for("softdmp_one", eta_plus=10.0, eta_minus=-10.0, **one_seed)])
+  keys = jax.random.split(jax.random.key(3), 3)
+  two_state, one_state = chunk(init(keys, hp), hp), chunk1(init1(keys, hp), hp)
+  assert one_state.replay.data["reward"].shape[1] == 1
+  assert rb.nbytes(one_state.replay) * 2 == rb.nbytes(two_state.replay)
+  np.testing.assert_array_equal(np.asarray(two_state.replay.added)[:, 1], 0)
+  assert (np.asarray(one_state.diag.updates) > 0).any()
+  for a, b in zip(jax.tree.leaves(two_state.params), jax.tree.leaves(one_state.params)):
+    np.testing.assert_array_equal(a, b)
+  for name in ("count", "length", "success", "collisions"):
+    np.testing.assert_array_equal(getattr(two_state.episodes, name),
+                                  getattr(one_state.episodes, name))
+  sep = stack_hparams([hparams_for("softdmp_sep", eta_plus=10.0, eta_minus=-10.0, **one_seed)])
+  with pytest.raises(Exception, match="softDMP-sep agent in a trainer made with"):
+    jax.block_until_ready(init1(keys[:1], sep))
 
 
 def test_warmups_no_buffer_can_hold_are_errors():

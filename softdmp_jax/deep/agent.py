@@ -252,14 +252,25 @@ def _one_robot(f, in_axes=0):
   return run
 
 
-def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
+def _refuse_separate_buffers(learner):
+  if np.any(np.asarray(learner) == 2):
+    raise ValueError("a softDMP-sep agent in a trainer made with separate_buffers=False: "
+                     "its negative buffer does not exist (make_train(..., "
+                     "separate_buffers=True))")
+
+
+def make_train(env, config: DeepConfig, network=None,
+               separate_buffers: bool = True) -> DeepTrainer:
   """Build the training functions on one env (PureJaxRL style).
 
   `env` must be made with final_obs=True (the transition's s' at an episode end is the
   state the action reached, not the next episode's start). network: a flax module from one
   observation to Q [num_actions]; default the paper's camera + lidar FusionQNet (config's
   conv_features, hidden, conv). Any other, such as `envs.grid_env.OneHotLinearQ` on a grid
-  world, trains the same way.
+  world, trains the same way. separate_buffers: give every agent softDMP-sep's negative
+  buffer beside its shared or positive one; False halves the replay of a batch without
+  softDMP-sep agents (every other learner writes only buffer 0), and `init` then refuses a
+  softDMP-sep agent with an error instead of routing its transitions nowhere.
   """
   if not env.options.final_obs:
     raise ValueError("make_train needs an env made with final_obs=True")
@@ -274,6 +285,7 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
   # over an agent's robots; one robot runs unbatched, so the paper's setting is exactly the
   # program it was before robots per agent existed (a batch of one rounds differently)
   per_robot = jax.vmap if config.robots > 1 else _one_robot
+  num_buffers = 2 if separate_buffers else 1
 
   def init_agent(key, hp: DeepHParams) -> AgentState:
     if hp.eta.shape != (2,) or hp.learner.shape != ():
@@ -294,9 +306,11 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
     diag = Diagnostics(updates=jnp.zeros(2, jnp.int32), acted_plus=jnp.int32(0),
                        value_sum=jnp.zeros((2, 2), jnp.float32),
                        value_n=jnp.zeros(2, jnp.int32))
+    if not separate_buffers:  # a traced check: init runs under jit
+      jax.debug.callback(_refuse_separate_buffers, hp.learner)
     return AgentState(env=env_state, params=params, target=params,
                       opt=per_module(tx.init)(params),
-                      replay=rb.init_replay(example, config.buffer_size, 2),
+                      replay=rb.init_replay(example, config.buffer_size, num_buffers),
                       key=k_agent, t=jnp.int32(0), ep_return=jnp.zeros(config.robots),
                       ep_bumps=jnp.zeros(config.robots, jnp.int32), episodes=episodes,
                       loss=jnp.zeros(2, jnp.float32), diag=diag)
@@ -327,7 +341,8 @@ def make_train(env, config: DeepConfig, network=None) -> DeepTrainer:
     transition = {"obs": obs, "action": a, "reward": nxt.reward,
                   "next_obs": nxt.info["final_obs"], "terminal": nxt.done}
     negative = (hp.learner == 2) & to_negative  # one-buffer learners: all to buffer 0
-    replay = rb.add(agent.replay, transition, jnp.stack([~negative, negative], axis=1))
+    replay = rb.add(agent.replay, transition,
+                    jnp.stack([~negative, negative], axis=1)[:, :num_buffers])
     ep_return = agent.ep_return + nxt.reward
     # a bump is a contact that starts: this step touched, the one before (same episode) did not
     was_touching = agent.env.info["collision"] & (agent.env.metrics["episode_length"] > 0)

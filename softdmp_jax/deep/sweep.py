@@ -73,12 +73,18 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) ->
 AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS + DIAG_FIELDS
 
 
+def _per_buffer(added):
+  """Transitions written per buffer, [N, 2] (shared or positive, negative) whether or not the
+  batch had the negative buffers (a batch without softDMP-sep agents writes none there)."""
+  return np.pad(added, ((0, 0), (0, 2 - added.shape[1])))
+
+
 def _agent_arrays(state, n, labels) -> dict:
   """Every agent's record as numpy arrays (the first n agents; the rest is padding)."""
   get = lambda x: np.asarray(jax.device_get(x))[:n]
   ep = state.episodes
   return {"labels": np.asarray(labels), "steps": get(state.t), "loss": get(state.loss),
-          "replay_added": get(state.replay.added),
+          "replay_added": _per_buffer(get(state.replay.added)),
           **{k: get(getattr(ep, k)) for k in EPISODE_FIELDS},
           **{k: get(getattr(state.diag, k)) for k in DIAG_FIELDS}}
 
@@ -144,7 +150,8 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   labels = grid.labels[share]
   n_dev = batch_mesh().size
   dcfg = deep_config(learning)
-  trainer = make_train(env, dcfg)
+  # softDMP-sep's negative buffer only where an agent of the batch has one to fill
+  trainer = make_train(env, dcfg, separate_buffers=bool(np.any(np.asarray(hp.learner) == 2)))
   (hp, keys), n = pad_batch((hp, keys), n_dev)
   robots = f" ({dcfg.robots} robots each)" if dcfg.robots > 1 else ""
   log(f"  {n} agents{robots} in one program, {learning['n_steps']} control steps each, "

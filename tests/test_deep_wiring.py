@@ -152,6 +152,7 @@ def test_one_buffer_trainer_is_the_two_buffer_one_without_sep(trainer):
   assert one_state.replay.data["reward"].shape[1] == 1
   assert rb.nbytes(one_state.replay) * 2 == rb.nbytes(two_state.replay)
   np.testing.assert_array_equal(np.asarray(two_state.replay.added)[:, 1], 0)
+  np.testing.assert_array_equal(two_state.replay.added[:, 0], one_state.replay.added[:, 0])
   assert (np.asarray(one_state.diag.updates) > 0).any()
   for a, b in zip(jax.tree.leaves(two_state.params), jax.tree.leaves(one_state.params)):
     np.testing.assert_array_equal(a, b)

@@ -252,8 +252,14 @@ def _one_robot(f, in_axes=0):
   return run
 
 
+def needs_separate_buffers(learner) -> bool:
+  """Whether a batch of agents (their `learner` leaves) has a softDMP-sep agent, whose
+  negative buffer make_train must allocate (separate_buffers)."""
+  return bool(np.any(np.asarray(learner) == learner_index("softdmp_sep")))
+
+
 def _refuse_separate_buffers(learner):
-  if np.any(np.asarray(learner) == 2):
+  if needs_separate_buffers(learner):
     raise ValueError("a softDMP-sep agent in a trainer made with separate_buffers=False: "
                      "its negative buffer does not exist (make_train(..., "
                      "separate_buffers=True))")

@@ -31,7 +31,8 @@ from softdmp_jax import distributed, results
 from softdmp_jax.checkpoint import SweepCheckpoints
 from softdmp_jax.config import deep_config, maze_options
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.agent import DeepHParams, hparams_for, make_train, stack_hparams
+from softdmp_jax.deep.agent import (DeepHParams, hparams_for, make_train,
+                                   needs_separate_buffers, stack_hparams)
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.interrupts import StopAfterChunk
 from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
@@ -151,7 +152,7 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   n_dev = batch_mesh().size
   dcfg = deep_config(learning)
   # softDMP-sep's negative buffer only where an agent of the batch has one to fill
-  trainer = make_train(env, dcfg, separate_buffers=bool(np.any(np.asarray(hp.learner) == 2)))
+  trainer = make_train(env, dcfg, separate_buffers=needs_separate_buffers(hp.learner))
   (hp, keys), n = pad_batch((hp, keys), n_dev)
   robots = f" ({dcfg.robots} robots each)" if dcfg.robots > 1 else ""
   log(f"  {n} agents{robots} in one program, {learning['n_steps']} control steps each, "

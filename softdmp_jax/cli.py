@@ -7,6 +7,7 @@
   softdmp redraw results/umaze [--smooth 20]   (a maze sweep's summary and figures, again)
   softdmp sweep umaze --set learning.first_seed=5 --out more   (seeds 5.. of the same grid)
   softdmp merge results/umaze more/umaze --out merged/umaze   (one 10-seed folder)
+  softdmp merge results_dqn/umaze results_sql/umaze --out both/umaze   (one grid of both runs)
   softdmp bench tabular [--quick]
   softdmp render umaze [--rollout 500]
   softdmp bench env [--quick]
@@ -105,10 +106,10 @@ def _cmd_redraw(args) -> int:
 
 def _cmd_merge(args) -> int:
   from softdmp_jax.envs.layout import LayoutError
-  from softdmp_jax.merge import merge_seeds
+  from softdmp_jax.merge import merge
 
   try:
-    merge_seeds(args.folder, args.out)
+    merge(args.folder, args.out)
   except (FileNotFoundError, ValueError, LayoutError) as err:  # MergeError, bad JSON: ValueError
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -202,8 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
                   help="moving-average window of the learning curves (default: the sweep's)")
   sp.set_defaults(fn=_cmd_redraw)
 
-  sp = sub.add_parser("merge", help="one results folder from finished runs of one maze "
-                      "sweep over consecutive seed ranges (learning.first_seed)")
+  sp = sub.add_parser("merge", help="one results folder from finished maze sweeps: one "
+                      "config's consecutive seed ranges (learning.first_seed), or other "
+                      "configurations ([[run]]) of one program over the same seeds")
   sp.add_argument("folder", nargs="+", help="results folders (results/umaze results5/umaze)")
   sp.add_argument("--out", required=True, help="the merged folder (new or empty)")
   sp.set_defaults(fn=_cmd_merge)

@@ -1,11 +1,17 @@
-"""Merge the seeds of finished maze sweeps into one results folder (`softdmp merge`).
+"""Merge finished maze sweeps into one results folder (`softdmp merge`).
 
-A grid of 5 seeds, and a later run of the same config with `learning.first_seed=5`, are the
-seeds 0..9 of one 10-seed grid: seed j's key is fold_in(key(seed), j) whatever the run's
-size (random.sweep_seed_keys). Merging checks that the runs differ in nothing but their seed
-range (and checkpoint cadence, which changes no result), that the ranges tile without a gap
-or an overlap, and that every run finished; then it lays the agents out as one sweep would
-(configuration after configuration, seeds in order within one) and draws the report.
+Two kinds of merge, told apart by the runs:
+- seeds: a grid of 5 seeds, and a later run of the same config with `learning.first_seed=5`,
+  are the seeds 0..9 of one 10-seed grid: seed j's key is fold_in(key(seed), j) whatever the
+  run's size (random.sweep_seed_keys). The runs must differ in nothing but their seed range
+  (and checkpoint cadence, which changes no result), and the ranges must tile without a gap
+  or an overlap.
+- configurations: sweeps of other [[run]] entries over the same seeds and the same program
+  (env and learning alike) are one sweep of all their configurations: seed j of each has
+  the same key, and an agent's run does not depend on the others in its batch, so the
+  report's comparisons, paired by seed, hold across them (DQN run today, SQL yesterday).
+Every run must have finished. The agents are laid out as one sweep would (configuration
+after configuration, seeds in order within one) and the report is drawn.
 """
 from __future__ import annotations
 
@@ -56,16 +62,10 @@ def _program(cfg: dict) -> dict:
   return {**cfg, "learning": learning}
 
 
-def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
-  """Merge finished maze sweeps of one config over consecutive seed ranges into out_dir
-  (config.json, agents.npz, manifest.json naming the parts, then summary, claims and
-  figures by report.redraw). Raises MergeError naming the first reason it cannot."""
+def _parts(folders) -> list[tuple]:
+  """(first seed, seeds, folder, config, manifest, agents) of each finished folder."""
   if len(folders) < 2:
     raise MergeError("merge needs at least two results folders")
-  t, started = time.perf_counter(), dt.datetime.now(dt.timezone.utc)
-  out_dir = pathlib.Path(out_dir)
-  if out_dir.exists() and any(out_dir.iterdir()):
-    raise MergeError(f"{out_dir}: exists and is not empty; merge into a new folder")
   parts = []
   for folder in map(pathlib.Path, folders):
     cfg, manifest, agents = _load(folder)
@@ -74,7 +74,28 @@ def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
       parts.append((first, cfg["learning"]["seeds"], folder, cfg, manifest, agents))
     except (KeyError, TypeError, AttributeError) as err:
       raise MergeError(f"{folder}/config.json lacks learning.seeds ({err})") from None
-  parts.sort(key=lambda p: p[0])
+  for p in parts:
+    done, n_steps = p[4].get("timing", {}).get("steps_done"), p[3]["learning"].get("n_steps")
+    if done != n_steps:
+      raise MergeError(f"{p[2]}: ran {done} of {n_steps} steps; only finished runs merge")
+    wrong = [k for k, v in p[5].items() if v.ndim == 0 or v.shape[0] != len(p[3]["run"]) * p[1]]
+    if "labels" not in p[5] or wrong:
+      raise MergeError(f"{p[2]}/agents.npz does not hold {len(p[3]['run'])} configurations x "
+                       f"{p[1]} seeds ({', '.join(wrong) or 'no labels'})")
+  base = parts[0]
+  for p in parts[1:]:
+    if set(p[5]) != set(base[5]):
+      raise MergeError(f"{base[2]} and {p[2]} hold different arrays in agents.npz "
+                       f"({sorted(set(base[5]) ^ set(p[5]))})")
+    for k in base[5]:
+      if p[5][k].shape[1:] != base[5][k].shape[1:]:
+        raise MergeError(f"agents.npz's {k} has other shapes in {base[2]} and {p[2]} "
+                         f"({base[5][k].shape[1:]} against {p[5][k].shape[1:]})")
+  return parts
+
+
+def _seed_merge(parts) -> tuple[dict, dict, str]:
+  parts = sorted(parts, key=lambda p: p[0])
   base = parts[0]
   for p in parts[1:]:
     why = first_difference(_program(base[3]), _program(p[3]))
@@ -86,44 +107,72 @@ def merge_seeds(folders: list, out_dir, log=print) -> pathlib.Path:
       raise MergeError(f"the seed ranges {a[0]}..{a[0] + a[1] - 1} ({a[2]}) and "
                        f"{b[0]}..{b[0] + b[1] - 1} ({b[2]}) {kind}; merge needs consecutive "
                        "ranges (learning.first_seed)")
-  n_steps = base[3]["learning"]["n_steps"]
-  for p in parts:
-    done = p[4].get("timing", {}).get("steps_done")
-    if done != n_steps:
-      raise MergeError(f"{p[2]}: ran {done} of {n_steps} steps; only finished runs merge")
-    if set(p[5]) != set(base[5]):
-      raise MergeError(f"{base[2]} and {p[2]} hold different arrays in agents.npz "
-                       f"({sorted(set(base[5]) ^ set(p[5]))})")
   n_runs = len(base[3]["run"])
-  for p in parts:
-    wrong = [k for k, v in p[5].items() if v.ndim == 0 or v.shape[0] != n_runs * p[1]]
-    if "labels" not in p[5] or wrong:
-      raise MergeError(f"{p[2]}/agents.npz does not hold {n_runs} configurations x {p[1]} "
-                       f"seeds ({', '.join(wrong) or 'no labels'})")
 
   def by_run(x: np.ndarray, seeds: int) -> np.ndarray:
     return x.reshape(n_runs, seeds, *x.shape[1:])
 
   merged = {}
   for k in base[5]:
-    blocks = [by_run(p[5][k], p[1]) for p in parts]
-    if len({b.shape[2:] for b in blocks}) > 1:
-      raise MergeError(f"agents.npz's {k} has other shapes in {base[2]} and {parts[-1][2]}")
-    m = np.concatenate(blocks, axis=1)
+    m = np.concatenate([by_run(p[5][k], p[1]) for p in parts], axis=1)
     merged[k] = m.reshape(-1, *m.shape[2:])
   seeds = sum(p[1] for p in parts)
   cfg = {**base[3], "learning": {**base[3]["learning"], "seeds": seeds,
                                  "first_seed": base[0]}}
+  return cfg, merged, (f"merged seeds {base[0]}..{base[0] + seeds - 1} of "
+                       f"{cfg['experiment']['name']} from {len(parts)} runs")
+
+
+def _without_runs(cfg: dict) -> dict:
+  """The program configurations share: the config without its [[run]] entries, its
+  checkpoint cadence and its experiment's name and description (labels, not the program)."""
+  program = _program(cfg)
+  program["learning"] = {**program["learning"], "seeds": cfg["learning"]["seeds"],
+                         "first_seed": cfg["learning"].get("first_seed", 0)}
+  return {k: v for k, v in program.items() if k not in ("run", "experiment")}
+
+
+def _config_merge(parts) -> tuple[dict, dict, str]:
+  base = parts[0]
+  for p in parts[1:]:
+    why = first_difference(_without_runs(base[3]), _without_runs(p[3]))
+    if why:
+      raise MergeError(f"{base[2]} and {p[2]} run other configurations of different programs "
+                       f"or seeds: {why}")
+  labels = [r["label"] for p in parts for r in p[3]["run"]]
+  twice = sorted({x for x in labels if labels.count(x) > 1})
+  if twice:
+    raise MergeError(f"the configuration {twice[0]!r} is in more than one folder; merge "
+                     "either one config's seed ranges or distinct configurations")
+  merged = {k: np.concatenate([p[5][k] for p in parts]) for k in base[5]}
+  cfg = {**base[3], "run": [r for p in parts for r in p[3]["run"]]}
+  return cfg, merged, (f"merged {len(labels)} configurations x {base[1]} seeds from "
+                       f"{len(parts)} runs")
+
+
+def merge(folders: list, out_dir, log=print) -> pathlib.Path:
+  """Merge finished maze sweeps into out_dir: the seed ranges of one config, or distinct
+  configurations over the same seeds (the module's docstring). Writes config.json,
+  agents.npz and manifest.json naming the parts, then summary, claims and figures by
+  report.redraw. Raises MergeError naming the first reason it cannot."""
+  t, started = time.perf_counter(), dt.datetime.now(dt.timezone.utc)
+  out_dir = pathlib.Path(out_dir)
+  if out_dir.exists() and any(out_dir.iterdir()):
+    raise MergeError(f"{out_dir}: exists and is not empty; merge into a new folder")
+  parts = _parts(folders)
+  same_runs = all(p[3]["run"] == parts[0][3]["run"] for p in parts)
+  cfg, merged, what = (_seed_merge if same_runs else _config_merge)(parts)
   out_dir.mkdir(parents=True, exist_ok=True)
   results.save_json(out_dir / "config.json", cfg)
   results.save_npz(out_dir / "agents.npz", **merged)
   # wall_time_s is the merge's own; each part's manifest keeps its run's
   extra = {"merged_from": [{"folder": str(p[2]), "first_seed": p[0], "seeds": p[1],
-                            "manifest": p[4]} for p in parts],
-           "timing": {"steps_done": n_steps, "agents": len(merged["labels"])}}
+                            "runs": [r["label"] for r in p[3]["run"]], "manifest": p[4]}
+                           for p in parts],
+           "timing": {"steps_done": cfg["learning"]["n_steps"],
+                      "agents": len(merged["labels"])}}
   results.save_json(out_dir / "manifest.json",
                     results.manifest(started, time.perf_counter() - t, extra))
-  log(f"merged seeds {base[0]}..{base[0] + seeds - 1} of {cfg['experiment']['name']} from "
-      f"{len(parts)} runs into {out_dir}/")
+  log(f"{what} into {out_dir}/")
   redraw(out_dir, log=log)
   return out_dir

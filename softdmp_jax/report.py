@@ -22,6 +22,9 @@ METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
 # What a maze sweep records per agent and episode (agents.npz), and its diagnostics
 EPISODE_FIELDS = ("length", "collisions", "ret", "success", "bumps", "count")
 DIAG_FIELDS = ("updates", "acted_plus", "value_sum", "value_n")
+# what a verdict needs before it counts, and the issue's criterion of an agent that learnt
+# the task: its last-quarter success (docs/reproduction.md)
+MIN_SEEDS, MIN_SUCCESS = 10, 0.8
 
 
 def eta_text(run: dict) -> str:
@@ -36,6 +39,19 @@ def plotted_episodes(count: np.ndarray, cap: int) -> tuple[int, slice]:
   their last quarter (at least one episode)."""
   common = int(np.minimum(count, cap).min())
   return common, slice(common - max(1, common // 4), common)
+
+
+def own_last_quarter(x: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
+  """Per agent, the mean of x [agents, cap] over the last quarter (at least one episode) of
+  its own recorded episodes, min(count, cap) of them: an agent that finished more episodes
+  is judged on later ones than the configuration's common last quarter. NaN for an agent
+  with no episode."""
+  x = np.asarray(x, np.float64)
+  n = np.minimum(np.asarray(count), cap)
+  idx = np.arange(x.shape[1])
+  tail = (idx[None] >= (n - np.maximum(1, n // 4))[:, None]) & (idx[None] < n[:, None])
+  with np.errstate(invalid="ignore"):
+    return np.where(n > 0, (x * tail).sum(1) / np.maximum(tail.sum(1), 1), np.nan)
 
 
 def split_runs(agents: dict, seeds: int, runs) -> dict[int, dict]:
@@ -54,6 +70,7 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
   per_run = split_runs({k: agents[k] for k in fields}, seeds, range(len(cfg["run"])))
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
+  results.save_csv(out_dir / "seeds.csv", per_seed_rows(cfg, per_run))
   verdicts = claims(cfg, per_run, rows, layout.name)
   if verdicts:
     results.save_csv(out_dir / "claims.csv", verdicts)
@@ -82,7 +99,40 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
     results.save_figure(out_dir / "scatter.png", fig)
     plots.plt.close(fig)
     figures = ["learning_curves.png", "scatter.png"]
-  return best, figures + (["claims.csv"] if verdicts else [])
+  return best, ["seeds.csv", *figures] + (["claims.csv"] if verdicts else [])
+
+
+def per_seed_rows(cfg, per_run) -> list[dict]:
+  """One row per agent (seeds.csv): its seed, episodes, and its own last quarter's success,
+  step length and collisions (`own_last_quarter`), beside what its modules trained on, so
+  that a configuration's mean can be read back to the agents it averages."""
+  cap, first = cfg["learning"]["max_episodes"], cfg["learning"].get("first_seed", 0)
+  rows = []
+  for i, run in enumerate(cfg["run"]):
+    d = per_run[i]
+    own = {k: own_last_quarter(d[k], d["count"], cap)
+           for k in ("success", "length", "collisions")}
+    has_diag = "updates" in d  # files written before the diagnostics lack them
+    untrained = untrained_modules(run["method"], d["updates"]) if has_diag else None
+    for j in range(len(d["count"])):
+      row = {"label": run["label"], "method": run["method"], "eta": eta_text(run),
+             "seed": first + j, "episodes": int(d["count"][j]),
+             "episodes_recorded": int(min(d["count"][j], cap)),
+             "success_own_last_quarter": float(own["success"][j]),
+             "step_length_own_last_quarter": float(own["length"][j]),
+             "collisions_own_last_quarter": float(own["collisions"][j]),
+             "reached_min_success": bool(own["success"][j] >= MIN_SUCCESS)}
+      if has_diag:
+        row.update({"updates_plus": int(d["updates"][j, 0]),
+                    "updates_minus": (int(d["updates"][j, 1]) if is_maxpain(run["method"])
+                                      else ""),
+                    "untrained_module": bool(untrained[j])})
+      if "replay_added" in d:  # transitions routed to each buffer
+        sep = run["method"] == "softdmp_sep"
+        row.update({"routed_positive": int(d["replay_added"][j, 0]),
+                    "routed_negative": int(d["replay_added"][j, 1]) if sep else ""})
+      rows.append(row)
+  return rows
 
 
 def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
@@ -187,10 +237,15 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
   lo_l, hi_l = bootstrap_ci(seed_len)
   lo_c, hi_c = bootstrap_ci(seed_coll)
   untrained = untrained_modules(run["method"], d["updates"])
+  own = own_last_quarter(d["success"], d["count"], d["success"].shape[1])
   return {
       "step_length_ci95": f"[{lo_l:.1f}, {hi_l:.1f}]",
       "collisions_ci95": f"[{lo_c:.1f}, {hi_c:.1f}]",
       "success_last_quarter": float(d["success"][:, tail].mean()) if common else nan,
+      # each agent's own last quarter, the 80% criterion's reading (docs/reproduction.md)
+      "success_own_last_quarter": float(np.nanmean(own)) if np.isfinite(own).any() else nan,
+      "success_own_ci95": "[{:.2f}, {:.2f}]".format(*bootstrap_ci(own)),
+      "seeds_at_min_success": int((own >= MIN_SUCCESS).sum()),
       "bumps_mean": float(bumps.mean()) if common else nan,
       "bumps_last_quarter": float(bumps[:, tail].mean()) if common else nan,
       "untrained_seeds": int(untrained.sum()),
@@ -302,8 +357,6 @@ PAPER_BEST_ETA = {
     "softdmp_one": {"umaze": "(1000, -1000)", "tmaze": "(10, -10)", "three_room": "(10, -10)"},
 }
 METRICS = ("length", "collisions")  # episode length (steps) and collisions, lower is better
-# what a verdict needs before it counts (docs/reproduction.md)
-MIN_SEEDS, MIN_SUCCESS = 10, 0.8
 
 
 def difference_ci(a: np.ndarray, b: np.ndarray, level: float = 0.95, n: int = 10_000,
@@ -443,15 +496,19 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
     theirs = next((r for r in rows if r["method"] == m and r["eta"] == paper[maze]), None)
     if theirs is None:
       continue
+    etas_run = sum(r["method"] == m for r in rows)
     same = ours["label"] == theirs["label"]
     outcome = "supported" if same else add(3, f"{m}: our best vs the paper's eta", ours,
                                            theirs, "length")
-    verdict = "supported" if same else ("contradicted" if outcome == "better" else
-                                        "inconclusive")
+    # the paper's eta is trivially the best of a sweep that ran no other
+    verdict = ("no data" if etas_run < 2 else "supported" if same else
+               "contradicted" if outcome == "better" else "inconclusive")
     out.append({"maze": maze, "claim": 3, "comparison": "VERDICT", "metric": "length",
                 "a": ours["label"], "b": theirs["label"], "difference": "", "ci95": "",
                 "outcome": verdict, "evidence": evidence({ours["label"], theirs["label"]}),
-                "detail": f"{m}: best eta here {ours['eta']}, the paper's {paper[maze]}"})
+                "detail": f"{m}: best eta here {ours['eta']}, the paper's {paper[maze]}"
+                          + (" (the only eta of this method in the sweep)" if etas_run < 2
+                             else "")})
   # (4) SQL at eta 0 avoids collisions
   zero = next((r for r in rows if r["method"] == "sql" and r["eta"] == "0"), None)
   if zero is not None and "dqn" in best:

@@ -224,6 +224,30 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
   assert "conv_features" in out and "goal_reach" in out and "[[run]]" in out
 
 
+def test_each_agent_is_judged_on_its_own_last_quarter():
+  """own_last_quarter averages the last quarter (at least one) of each agent's own recorded
+  episodes, min(count, cap) of them; seeds.csv gives every agent's row, with its seed."""
+  from softdmp_jax.report import own_last_quarter, per_seed_rows
+
+  success = np.array([[0, 0, 0, 0, 1, 1, 1, 1],    # 8 recorded: the last 2
+                      [0, 0, 1, 1, 0, 0, 0, 0],    # 3 recorded: the last 1
+                      [1, 1, 1, 1, 1, 1, 0, 1]], float)  # 20 finished, 8 recorded: last 2
+  count = np.array([8, 3, 20])
+  np.testing.assert_array_equal(own_last_quarter(success, count, 8), [1.0, 1.0, 0.5])
+  assert np.isnan(own_last_quarter(success[:1], np.array([0]), 8)[0])
+  ones = np.ones_like(success)
+  per_run = {0: {"success": success, "count": count, "length": ones * 10,
+                 "collisions": ones, "updates": np.array([[5, 0], [5, 0], [0, 0]]),
+                 "replay_added": np.array([[9, 0], [9, 0], [9, 0]])}}
+  cfg = {"learning": {"max_episodes": 8, "first_seed": 4},
+         "run": [{"label": "SQL 0", "method": "sql", "eta": 0.0}]}
+  rows = per_seed_rows(cfg, per_run)
+  assert [r["seed"] for r in rows] == [4, 5, 6]
+  assert [r["reached_min_success"] for r in rows] == [True, True, False]
+  assert [r["untrained_module"] for r in rows] == [False, False, True]
+  assert [r["episodes_recorded"] for r in rows] == [8, 3, 8]
+
+
 def test_claims_get_verdicts_with_their_evidence(tmp_path):
   """claims.csv: each of the paper's Fig 7 claims gets a verdict per maze from bootstrap
   intervals of per-seed differences, and says why the evidence is provisional."""
@@ -322,6 +346,54 @@ def test_merge_rebuilds_a_grid_from_its_seed_ranges(tmp_path, capsys):
   assert "interrupted run" in capsys.readouterr().err
 
 
+def _run_slice(src: pathlib.Path, dst: pathlib.Path, runs: slice) -> None:
+  """A copy of the finished sweep `src` that holds only the configurations `runs`, as a
+  sweep of only those [[run]] entries would have written it."""
+  dst.mkdir()
+  cfg = json.loads((src / "config.json").read_text())
+  seeds, n_runs = cfg["learning"]["seeds"], len(cfg["run"])
+  cfg["run"] = cfg["run"][runs]
+  (dst / "config.json").write_text(json.dumps(cfg))
+  shutil.copy(src / "manifest.json", dst / "manifest.json")
+  with np.load(src / "agents.npz") as f:
+    np.savez(dst / "agents.npz", **{
+        k: f[k].reshape(n_runs, seeds, *f[k].shape[1:])[runs].reshape(-1, *f[k].shape[1:])
+        for k in f.files})
+
+
+def test_merge_joins_configurations_over_one_seed_range(tmp_path, capsys):
+  """`softdmp merge` of two sweeps of other configurations over the same seeds (the
+  committed T-maze grid's first 5 configurations and its other 12) gives back its agents,
+  summary and claims (the paired comparisons across the two) exactly; other seeds, another
+  program or a configuration in both folders are refused with one message."""
+  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  a, b, out = tmp_path / "a", tmp_path / "b", tmp_path / "merged"
+  _run_slice(committed, a, slice(0, 5))
+  _run_slice(committed, b, slice(5, None))
+  assert cli.main(["merge", str(a), str(b), "--out", str(out)]) == 0
+  assert "merged 17 configurations x 5 seeds from 2 runs" in capsys.readouterr().out
+  for name in ("summary.csv", "claims.csv", "seeds.csv"):
+    assert (out / name).read_bytes() == (committed / name).read_bytes(), name
+  with np.load(out / "agents.npz") as m, np.load(committed / "agents.npz") as c:
+    for k in c.files:
+      np.testing.assert_array_equal(m[k], c[k])
+  manifest = json.loads((out / "manifest.json").read_text())
+  assert [len(p["runs"]) for p in manifest["merged_from"]] == [5, 12]
+  c = tmp_path / "c"  # configurations 5.. over seeds 0-2 only
+  _seed_slice(b, c, 0, 3)
+  assert cli.main(["merge", str(a), str(c), "--out", str(tmp_path / "x")]) == 2
+  assert "learning.seeds differs (5 against 3)" in capsys.readouterr().err
+  cfg = json.loads((b / "config.json").read_text())
+  cfg["learning"]["gamma"] = 0.95
+  (b / "config.json").write_text(json.dumps(cfg))
+  assert cli.main(["merge", str(a), str(b), "--out", str(tmp_path / "x")]) == 2
+  assert "learning.gamma differs" in capsys.readouterr().err
+  d = tmp_path / "d"
+  _run_slice(committed, d, slice(4, None))  # configuration 4 is in a as well
+  assert cli.main(["merge", str(a), str(d), "--out", str(tmp_path / "x")]) == 2
+  assert "is in more than one folder" in capsys.readouterr().err
+
+
 def test_seed_ranges_and_method_selection(capsys):
   """learning.first_seed=5 gives seeds 5.. the keys a larger grid gives them (so a later
   run adds seeds); --methods keeps only those methods' configurations, checked by name."""
@@ -362,3 +434,14 @@ def test_claims_name_the_methods_a_sweep_left_out():
   # nothing to compare for claim 2: it names what is missing, not "0 seeds"
   assert verdicts[2]["outcome"] == "no data"
   assert verdicts[2]["evidence"] == "no data: softdmp_sep not in this sweep"
+  # claim 3 of a sweep that ran only one eta of a method: the paper's eta is not "the best"
+  runs = json.loads((committed / "config.json").read_text())["run"]
+  paper_eta = [i for i, r in enumerate(runs)
+               if r["method"] == "softdmp_one" and r["eta_plus"] == 10.0]  # the paper's T-maze
+  cfg1 = {**cfg, "run": [runs[i] for i in paper_eta]}
+  per_run1 = report.split_runs(agents, seeds, paper_eta)
+  rows1, _ = report.summarize(cfg1, per_run1)
+  best_eta = [r for r in report.claims(cfg1, per_run1, rows1, "tmaze")
+              if r["claim"] == 3 and r["comparison"] == "VERDICT"]
+  assert len(best_eta) == 1 and best_eta[0]["outcome"] == "no data"
+  assert "the only eta of this method" in best_eta[0]["detail"]

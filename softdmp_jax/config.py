@@ -192,6 +192,7 @@ def run_schema() -> dict[str, Key]:
       "gamma": Key("float", None, gamma, "overrides the discount (MaxPain: gamma+)"),
       "gamma_minus": Key("float", None, gamma, "MaxPain: overrides gamma-"),
       "behaviour": Key("str", None, one_of(*BEHAVIOURS), "overrides learning.behaviour"),
+      "epsilon": Key("float", None, prob, "overrides learning.epsilon"),
   }
 
 

@@ -174,7 +174,7 @@ def _hparams(method, runs, seeds, learning):
 
   alpha = rep("alpha", default=learning["alpha"])
   gamma = rep("gamma", default=learning["gamma"])
-  eps = np.full(len(runs) * seeds, learning["epsilon"], np.float32)
+  eps = rep("epsilon", default=learning["epsilon"])
   if method == "sql":
     return TabularHParams.sql(rep("eta"), alpha, gamma, eps)
   return TabularHParams.maxpain(

@@ -51,6 +51,14 @@ def test_maze_learning_config_checks(tmp_path, capsys):
     load_config("tmaze", ["run=[{method='sql', eta=nan}]"])
   cfg = load_config("umaze")
   assert [r["method"] for r in cfg["run"]].count("softdmp_sep") == 5 and len(cfg["run"]) == 17
+  with pytest.raises(ConfigError, match=r"run\[0\].epsilon: .*\[0, 1\]"):
+    load_config("smoke_maze", ["run=[{method='sql', eta=0.0, epsilon=1.5}]"])
+  # a run's own final epsilon reaches its agents' hyperparameters; the others keep [learning]'s
+  from softdmp_jax.deep.sweep import grid_hparams
+  two = load_config("smoke_maze", ["learning.epsilon=0.05", "run=[{method='sql', eta=0.0}, "
+                                   "{label='eps', method='sql', eta=0.0, epsilon=0.2}]"])
+  hp = grid_hparams(two["run"], 2, two["learning"])
+  np.testing.assert_allclose(hp.epsilon, [0.05, 0.05, 0.2, 0.2])
   code = cli.main(["sweep", "smoke_maze", "--set", "env.maze='no_such_maze'", "--out",
                    str(tmp_path)])
   err = capsys.readouterr().err

@@ -65,7 +65,7 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) ->
         gamma=pick(run, "gamma", learning["gamma"]),
         gamma_plus=pick(run, "gamma", learning["gamma_plus"]),
         gamma_minus=pick(run, "gamma_minus", learning["gamma_minus"]),
-        epsilon=np.full(seeds, learning["epsilon"], np.float32), maze=maze,
+        epsilon=pick(run, "epsilon", learning["epsilon"]), maze=maze,
         behaviour=run.get("behaviour") or learning["behaviour"], tau0=learning["tau0"],
         tau_k=learning["tau_k"]))
   return stack_hparams(hps)

@@ -8,8 +8,10 @@ Two kinds of merge, told apart by the runs:
   or an overlap.
 - configurations: sweeps of other [[run]] entries over the same seeds and the same program
   (env and learning alike) are one sweep of all their configurations: seed j of each has
-  the same key, and an agent's run does not depend on the others in its batch, so the
-  report's comparisons, paired by seed, hold across them (DQN run today, SQL yesterday).
+  the same key (its initial networks and exploration draws), whatever else its batch held,
+  so the report's comparisons, paired by seed, hold across them (DQN run today, SQL
+  yesterday). Bit for bit an agent may differ with its batch's size (XLA's reductions), as
+  two runs of one sweep on other hardware do.
 Every run must have finished. The agents are laid out as one sweep would (configuration
 after configuration, seeds in order within one) and the report is drawn.
 """

@@ -409,7 +409,8 @@ def _verdict(outcomes: list[str], need: int | None = None) -> str:
 def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
   """A verdict for each of the paper's Fig 7 claims on one maze, from per-seed averages over
   learning, with every comparison it rests on (a 95% bootstrap interval of the difference,
-  paired by seed).
+  paired by seed, over the first `episodes` episodes, those every seed of both
+  configurations has).
 
   The claims: (1) SQL and the softDMPs (each at its best eta) beat DQN and DMP on step length
   and collisions; (2) softDMP-sep beats softDMP-one at most etas; (3) the best eta per method
@@ -418,29 +419,36 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
   than MIN_SEEDS seeds, an agent with a module that never trained, or a best method below
   MIN_SUCCESS success over the last quarter of its episodes)."""
   cap = cfg["learning"]["max_episodes"]
-  seeds_of, success_of = {}, {}
+  episodes_of, common_of, success_of = {}, {}, {}
   for i, run in enumerate(cfg["run"]):
     d = per_run[i]
     common, tail = plotted_episodes(d["count"], cap)
-    seeds_of[run["label"]] = {
-        field: (d[field][:, :common].astype(np.float64).mean(1) if common else
-                np.full(len(d["count"]), np.nan)) for field in METRICS}
+    episodes_of[run["label"]] = {field: d[field].astype(np.float64) for field in METRICS}
+    common_of[run["label"]] = common
     success_of[run["label"]] = float(d["success"][:, tail].mean()) if common else math.nan
+
+  def per_seed(label, metric, n):
+    x = episodes_of[label][metric]
+    return x[:, :n].mean(1) if n else np.full(len(x), np.nan)
   by_label = {r["label"]: r for r in rows}
   best = {r["method"]: r for r in best_per_method(rows)}
   out = []
 
   def add(claim, comparison, a, b, metric):
     # paired: seed j of every configuration ran from the same key (the same initial networks
-    # and exploration draws), and the seed decides much of the outcome (docs/reproduction.md)
-    res = compare(seeds_of[a["label"]][metric], seeds_of[b["label"]][metric], paired=True)
+    # and exploration draws), and the seed decides much of the outcome (docs/reproduction.md).
+    # Over the episodes both have: runs are budgets of steps, and a configuration that
+    # finishes more episodes would otherwise be judged on later ones than the other
+    n = min(common_of[a["label"]], common_of[b["label"]])
+    res = compare(per_seed(a["label"], metric, n), per_seed(b["label"], metric, n),
+                  paired=True)
     out.append({"maze": maze, "claim": claim, "comparison": comparison, "metric": metric,
-                "a": a["label"], "b": b["label"], **res})
+                "a": a["label"], "b": b["label"], "episodes": n, **res})
     return res["outcome"]
 
   def verdict_row(claim, text, outcomes, need=None, involved=(), absent=()):
     out.append({"maze": maze, "claim": claim, "comparison": "VERDICT", "metric": "",
-                "a": "", "b": "", "difference": "", "ci95": "",
+                "a": "", "b": "", "episodes": "", "difference": "", "ci95": "",
                 "outcome": _verdict(outcomes, need) if outcomes else "no data",
                 "evidence": evidence(involved, absent), "detail": text})
 
@@ -504,8 +512,11 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
     verdict = ("no data" if etas_run < 2 else "supported" if same else
                "contradicted" if outcome == "better" else "inconclusive")
     out.append({"maze": maze, "claim": 3, "comparison": "VERDICT", "metric": "length",
-                "a": ours["label"], "b": theirs["label"], "difference": "", "ci95": "",
-                "outcome": verdict, "evidence": evidence({ours["label"], theirs["label"]}),
+                "a": ours["label"], "b": theirs["label"], "episodes": "", "difference": "",
+                "ci95": "",
+                "outcome": verdict,
+                "evidence": (evidence({ours["label"], theirs["label"]}) if etas_run > 1 else
+                             "no data: one eta of this method in the sweep"),
                 "detail": f"{m}: best eta here {ours['eta']}, the paper's {paper[maze]}"
                           + (" (the only eta of this method in the sweep)" if etas_run < 2
                              else "")})
@@ -518,7 +529,8 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
     outcome = ("contradicted" if vs_dqn == "worse" or "worse" in others else
                "supported" if vs_dqn == "better" else "inconclusive")
     out.append({"maze": maze, "claim": 4, "comparison": "VERDICT", "metric": "collisions",
-                "a": zero["label"], "b": "", "difference": "", "ci95": "", "outcome": outcome,
+                "a": zero["label"], "b": "", "episodes": "", "difference": "", "ci95": "",
+                "outcome": outcome,
                 "evidence": evidence({zero["label"], best["dqn"]["label"]}),
                 "detail": "SQL at eta = 0 collides less than DQN and no more than any other "
                           f"SQL eta (vs DQN: {vs_dqn}; vs other etas: "

@@ -453,3 +453,28 @@ def test_claims_name_the_methods_a_sweep_left_out():
               if r["claim"] == 3 and r["comparison"] == "VERDICT"]
   assert len(best_eta) == 1 and best_eta[0]["outcome"] == "no data"
   assert "the only eta of this method" in best_eta[0]["detail"]
+
+
+def test_claims_compare_two_configurations_over_the_episodes_both_have():
+  """A configuration that finishes more episodes in its budget of steps is not judged on
+  later ones: two configurations with the same per-episode record, one with twice the
+  episodes, tie on both metrics over the episodes both have."""
+  from softdmp_jax import report
+
+  seeds, cap = 10, 200
+  rng = np.random.default_rng(1)
+  falling = np.linspace(100, 1, cap)[None] + rng.normal(0, 1, (seeds, cap))  # [seeds, cap]
+  def agents(count):
+    return {"length": falling * 3, "collisions": falling, "ret": -falling,
+            "success": np.zeros((seeds, cap)), "bumps": falling,
+            "count": np.full(seeds, count)}
+  cfg = {"learning": {"max_episodes": cap, "seeds": seeds},
+         "run": [{"label": "SQL 0", "method": "sql", "eta": 0.0},
+                 {"label": "DQN", "method": "dqn", "eta": float("inf")}]}
+  per_run = {0: agents(200), 1: agents(100)}  # SQL 0 finished twice DQN's episodes
+  rows, _ = report.summarize(cfg, per_run)
+  assert rows[0]["collisions_mean"] < 0.7 * rows[1]["collisions_mean"]  # each over its own
+  vs_dqn = [r for r in report.claims(cfg, per_run, rows, "umaze")
+            if r["comparison"] in ("sql best vs dqn", "sql eta=0 vs dqn")]
+  assert len(vs_dqn) == 3
+  assert all(r["episodes"] == 100 and r["outcome"] == "tie" for r in vs_dqn)

@@ -106,10 +106,10 @@ def _cmd_redraw(args) -> int:
 
 def _cmd_merge(args) -> int:
   from softdmp_jax.envs.layout import LayoutError
-  from softdmp_jax.merge import merge
+  from softdmp_jax.merge import merge, parse_seed_range
 
   try:
-    merge(args.folder, args.out)
+    merge(args.folder, args.out, seeds=args.seeds and parse_seed_range(args.seeds))
   except (FileNotFoundError, ValueError, LayoutError) as err:  # MergeError, bad JSON: ValueError
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -208,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "configurations ([[run]]) of one program over the same seeds")
   sp.add_argument("folder", nargs="+", help="results folders (results/umaze results5/umaze)")
   sp.add_argument("--out", required=True, help="the merged folder (new or empty)")
+  sp.add_argument("--seeds", default=None, metavar="LO..HI",
+                  help="only these seeds of each folder (0..4: the first five)")
   sp.set_defaults(fn=_cmd_merge)
 
   sp = sub.add_parser("render", help="draw a robot maze: map, camera frame, lidar scan")

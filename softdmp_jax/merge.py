@@ -26,10 +26,15 @@ import numpy as np
 
 from softdmp_jax import results
 from softdmp_jax.config import first_difference
-from softdmp_jax.report import redraw
+from softdmp_jax.report import EPISODE_FIELDS, redraw
 
-# [learning] keys that name a run's seed range or its checkpoints, not what it computes
-SEED_RANGE_KEYS = ("seeds", "first_seed", "checkpoint_every")
+# agents.npz's per-episode records, [agents, max_episodes]
+RECORD_FIELDS = tuple(k for k in EPISODE_FIELDS if k != "count")
+
+# [learning] keys that name a run's seed range, its checkpoints or how many of its episodes
+# it records, not what it computes (the record keeps the first max_episodes episodes: a
+# merge keeps the fewest any part kept, as a run with that cap would have)
+SEED_RANGE_KEYS = ("seeds", "first_seed", "checkpoint_every", "max_episodes")
 
 
 class MergeError(ValueError):
@@ -64,8 +69,43 @@ def _program(cfg: dict) -> dict:
   return {**cfg, "learning": learning}
 
 
-def _parts(folders) -> list[tuple]:
-  """(first seed, seeds, folder, config, manifest, agents) of each finished folder."""
+def parse_seed_range(text: str) -> tuple[int, int]:
+  """"0..4" -> (0, 5): the seeds lo..hi, both included."""
+  try:
+    lo, hi = (int(x) for x in text.split(".."))
+  except ValueError:
+    raise MergeError(f"--seeds {text!r}: give a range of seeds as LO..HI (0..4)") from None
+  if not 0 <= lo <= hi:
+    raise MergeError(f"--seeds {text!r}: need 0 <= LO <= HI")
+  return lo, hi + 1
+
+
+def _only_seeds(part: tuple, lo: int, hi: int) -> tuple:
+  """The part restricted to seeds lo..hi-1, as a run of those seeds would have written it."""
+  first, n, folder, cfg, manifest, agents = part
+  if lo < first or hi > first + n:
+    raise MergeError(f"{folder} holds seeds {first}..{first + n - 1}, not all of "
+                     f"{lo}..{hi - 1}")
+  runs = len(cfg["run"])
+  agents = {k: v.reshape(runs, n, *v.shape[1:])[:, lo - first:hi - first]
+            .reshape(-1, *v.shape[1:]) for k, v in agents.items()}
+  cfg = {**cfg, "learning": {**cfg["learning"], "seeds": hi - lo, "first_seed": lo}}
+  return lo, hi - lo, folder, cfg, manifest, agents
+
+
+def _first_episodes(part: tuple, cap: int) -> tuple:
+  """The part with only the first `cap` episodes of each agent recorded (count unchanged)."""
+  first, n, folder, cfg, manifest, agents = part
+  if cfg["learning"]["max_episodes"] == cap:
+    return part
+  agents = {k: v[:, :cap] if k in RECORD_FIELDS else v for k, v in agents.items()}
+  cfg = {**cfg, "learning": {**cfg["learning"], "max_episodes": cap}}
+  return first, n, folder, cfg, manifest, agents
+
+
+def _parts(folders, seeds: tuple[int, int] | None = None) -> list[tuple]:
+  """(first seed, seeds, folder, config, manifest, agents) of each finished folder, only the
+  seeds lo..hi-1 of each if `seeds` is (lo, hi)."""
   if len(folders) < 2:
     raise MergeError("merge needs at least two results folders")
   parts = []
@@ -84,6 +124,10 @@ def _parts(folders) -> list[tuple]:
     if "labels" not in p[5] or wrong:
       raise MergeError(f"{p[2]}/agents.npz does not hold {len(p[3]['run'])} configurations x "
                        f"{p[1]} seeds ({', '.join(wrong) or 'no labels'})")
+  if seeds is not None:
+    parts = [_only_seeds(p, *seeds) for p in parts]
+  cap = min(p[3]["learning"]["max_episodes"] for p in parts)
+  parts = [_first_episodes(p, cap) for p in parts]
   base = parts[0]
   for p in parts[1:]:
     if set(p[5]) != set(base[5]):
@@ -152,16 +196,19 @@ def _config_merge(parts) -> tuple[dict, dict, str]:
                        f"{len(parts)} runs")
 
 
-def merge(folders: list, out_dir, log=print) -> pathlib.Path:
+def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
+          log=print) -> pathlib.Path:
   """Merge finished maze sweeps into out_dir: the seed ranges of one config, or distinct
-  configurations over the same seeds (the module's docstring). Writes config.json,
+  configurations over the same seeds (the module's docstring); with `seeds` (lo, hi), only
+  the seeds lo..hi-1 of each (configurations run at 10 seeds beside others at 5). Writes
+  config.json,
   agents.npz and manifest.json naming the parts, then summary, claims and figures by
   report.redraw. Raises MergeError naming the first reason it cannot."""
   t, started = time.perf_counter(), dt.datetime.now(dt.timezone.utc)
   out_dir = pathlib.Path(out_dir)
   if out_dir.exists() and any(out_dir.iterdir()):
     raise MergeError(f"{out_dir}: exists and is not empty; merge into a new folder")
-  parts = _parts(folders)
+  parts = _parts(folders, seeds)
   same_runs = all(p[3]["run"] == parts[0][3]["run"] for p in parts)
   cfg, merged, what = (_seed_merge if same_runs else _config_merge)(parts)
   out_dir.mkdir(parents=True, exist_ok=True)

@@ -400,6 +400,30 @@ def test_merge_joins_configurations_over_one_seed_range(tmp_path, capsys):
   _run_slice(committed, d, slice(4, None))  # configuration 4 is in a as well
   assert cli.main(["merge", str(a), str(d), "--out", str(tmp_path / "x")]) == 2
   assert "is in more than one folder" in capsys.readouterr().err
+  # --seeds: seeds 1..3 of each, from a part that records more episodes (a larger
+  # max_episodes keeps the same first episodes): the committed grid's seeds 1..3
+  e = tmp_path / "e"
+  _run_slice(committed, e, slice(5, None))
+  cfg = json.loads((e / "config.json").read_text())
+  cap = cfg["learning"]["max_episodes"]
+  cfg["learning"]["max_episodes"] = 2 * cap
+  (e / "config.json").write_text(json.dumps(cfg))
+  with np.load(e / "agents.npz") as f:
+    wide = {k: np.pad(f[k], ((0, 0), (0, cap))) if f[k].ndim == 2 and f[k].shape[1] == cap
+            else f[k] for k in f.files}
+  np.savez(e / "agents.npz", **wide)
+  assert cli.main(["merge", str(a), str(e), "--seeds", "1..3", "--out", str(tmp_path / "s")]) == 0
+  capsys.readouterr()
+  _seed_slice(committed, tmp_path / "ref", 1, 3)
+  with np.load(tmp_path / "s" / "agents.npz") as m, np.load(tmp_path / "ref" / "agents.npz") as r:
+    for k in r.files:
+      np.testing.assert_array_equal(m[k], r[k])
+  merged = json.loads((tmp_path / "s" / "config.json").read_text())["learning"]
+  assert (merged["seeds"], merged["first_seed"], merged["max_episodes"]) == (3, 1, cap)
+  assert cli.main(["merge", str(a), str(e), "--seeds", "3..7", "--out", str(tmp_path / "x")]) == 2
+  assert "holds seeds 0..4, not all of 3..7" in capsys.readouterr().err
+  assert cli.main(["merge", str(a), str(e), "--seeds", "3-7", "--out", str(tmp_path / "x")]) == 2
+  assert "as LO..HI" in capsys.readouterr().err
 
 
 def test_seed_ranges_and_method_selection(capsys):

@@ -50,6 +50,29 @@ def _from_storable(stored: dict, like):
   return jax.tree.unflatten(treedef, out)
 
 
+def _layout_difference(saved: dict, like_stored: dict) -> str | None:
+  """The first way the saved arrays ({key: (shape, dtype)}) differ from `like_stored`'s."""
+  if set(saved) != set(like_stored):
+    return f"{len(saved)} arrays saved, {len(like_stored)} expected"
+  for k in sorted(saved):
+    shape, dtype = tuple(saved[k][0]), np.dtype(saved[k][1])
+    want_shape, want_dtype = tuple(like_stored[k].shape), np.dtype(like_stored[k].dtype)
+    if (shape, dtype) != (want_shape, want_dtype):
+      return f"array {k} saved as {dtype}{list(shape)}, expected {want_dtype}{list(want_shape)}"
+  return None
+
+
+def _check_layout(folder, saved: dict, like_stored: dict) -> None:
+  """Refuse a checkpoint whose arrays are not the ones this program would save. The config
+  can match while the state does not: a checkpoint from an older version of the code (two
+  replay buffers per agent where a batch without softDMP-sep now allocates one, for one)."""
+  why = _layout_difference(saved, like_stored)
+  if why:
+    raise CheckpointError(f"{folder}: the checkpoint does not fit this program's state ({why}; "
+                          "saved by another version of softdmp-jax?); rerun without --resume "
+                          "to start over")
+
+
 class SweepCheckpoints:
   """Checkpoints of one sweep in `folder` (results/NAME/checkpoint/)."""
 
@@ -62,7 +85,8 @@ class SweepCheckpoints:
   def manager(self) -> ocp.CheckpointManager:
     if self._manager is None:
       self._manager = ocp.CheckpointManager(
-          self.folder, options=ocp.CheckpointManagerOptions(max_to_keep=1, create=True))
+          self.folder, options=ocp.CheckpointManagerOptions(max_to_keep=1, create=True),
+          item_handlers=ocp.StandardCheckpointHandler())  # lets item_metadata read a layout
     return self._manager
 
   @property
@@ -112,8 +136,11 @@ class SweepCheckpoints:
     like_stored = _to_storable(like)
     if self._own_files:
       with np.load(self._npz(step)) as f:
+        _check_layout(self.folder, {k: (f[k].shape, f[k].dtype) for k in f.files}, like_stored)
         stored = {k: jax.device_put(f[k], like_stored[k].sharding) for k in f.files}
     else:
+      meta = self.manager.item_metadata(step)
+      _check_layout(self.folder, {k: (m.shape, m.dtype) for k, m in meta.items()}, like_stored)
       stored = self.manager.restore(step, args=ocp.args.StandardRestore(like_stored))
     return step, _from_storable(stored, like)
 

@@ -525,3 +525,23 @@ def test_resume_with_another_config_names_the_first_difference(tmp_path):
   with pytest.raises(CheckpointError, match=r"joint\.1\.learning\.alpha differs \(0\.03 "
                                             r"against 0\.02\)"):
     SweepCheckpoints(tmp_path / "checkpoint", other).restore(state)
+
+
+def test_resume_into_another_state_layout_is_refused_by_name(tmp_path):
+  """Same config, other arrays (a two-buffer checkpoint resumed by a one-buffer trainer):
+  one CheckpointError naming the array, not orbax's shape error or a state of wrong shape."""
+  from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
+
+  cfg = {"learning": {"seeds": 2}}
+  two = {"replay": jnp.zeros((2, 5, 3)), "step": jnp.int32(4)}
+  ckpt = SweepCheckpoints(tmp_path / "checkpoint", cfg)
+  ckpt.save(1, two)
+  ckpt.close()
+  one = {"replay": jnp.zeros((1, 5, 3)), "step": jnp.int32(4)}
+  with pytest.raises(CheckpointError, match=r"array 00000 saved as float32\[2, 5, 3\], "
+                                            r"expected float32\[1, 5, 3\].*without --resume"):
+    SweepCheckpoints(tmp_path / "checkpoint", cfg).restore(one)
+  with pytest.raises(CheckpointError, match=r"2 arrays saved, 3 expected"):
+    SweepCheckpoints(tmp_path / "checkpoint", cfg).restore({**two, "extra": jnp.ones(2)})
+  step, back = SweepCheckpoints(tmp_path / "checkpoint", cfg).restore(two)
+  assert step == 1 and back["replay"].shape == (2, 5, 3)

@@ -17,7 +17,7 @@ from softdmp_jax.operators import (  # noqa: F401
     soft_q_target,
     split_reward,
 )
-from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze  # noqa: F401
+from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze, layout_grid_maze  # noqa: F401
 from softdmp_jax.tabular.qvi import q_value_iteration  # noqa: F401
 
 __version__ = "0.1.0"

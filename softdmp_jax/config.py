@@ -80,8 +80,10 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
 
   grid, chn, qvi = _defaults(grid_maze), _defaults(chain), _defaults(q_value_iteration)
   mdp = {
-      "kind": Key("str", "grid", one_of("grid", "chain"), "grid (ASCII maze) or chain"),
-      "maze": Key("str", grid["path_or_text"], None, "grid file: a path or a name in mazes/"),
+      "kind": Key("str", "grid", one_of("grid", "chain", "layout"),
+                  "grid (ASCII maze), chain, or layout (a robot maze's cell grid)"),
+      "maze": Key("str", grid["path_or_text"], None,
+                  "grid or layout file: a path or a name in mazes/"),
       "bump_reward": Key("float", grid["bump_reward"], None, "grid: reward of a bump"),
       "goal_reward": Key("float", grid["goal_reward"], None, "grid: reward for entering the goal"),
       "n_states": Key("int", chn["n_states"], lambda x: None if x >= 2 else "must be >= 2",

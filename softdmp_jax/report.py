@@ -305,9 +305,12 @@ def tabular_report(cfg: dict, name: str, out_dir, per_run: dict) -> None:
   plots.plt.close(fig)
 
 
-def qvi_report(cfg: dict, mdp, out_dir, etas: np.ndarray, res) -> tuple[list[dict], list[str]]:
+def qvi_report(cfg: dict, mdp, out_dir, etas: np.ndarray, res, greedy_steps=None
+               ) -> tuple[list[dict], list[str]]:
   """arrays.npz, summary.csv and the figures of a QVI sweep (Figs 1, 2, 5): the chain's
-  values per eta, or the grid's values and two-end policies at the extreme etas. Returns
+  values per eta, or the grid's values and two-end policies at the extreme etas.
+  greedy_steps: per eta, the steps the greedy policy on Q*_eta takes from the start to the
+  goal (-1: never; tabular.qvi.greedy_steps_to_goal), a summary column where given. Returns
   (summary rows, figure names)."""
   c = cfg["qvi"]
   results.save_npz(out_dir / "arrays.npz", eta=etas, q=res.q, v=res.v,
@@ -318,7 +321,8 @@ def qvi_report(cfg: dict, mdp, out_dir, etas: np.ndarray, res) -> tuple[list[dic
            "iterations": int(res.iterations[i]),
            "residual": float(res.residual[i]), "converged": bool(res.residual[i] <= c["tol"]),
            "v_min": float(res.v[i].min()), "v_mean": float(res.v[i].mean()),
-           "v_max": float(res.v[i].max()), "v_start": float(res.v[i][start])}
+           "v_max": float(res.v[i].max()), "v_start": float(res.v[i][start]),
+           **({} if greedy_steps is None else {"greedy_steps_to_goal": int(greedy_steps[i])})}
           for i, e in enumerate(etas)]
   results.save_csv(out_dir / "summary.csv", rows)
   figures = []

@@ -32,8 +32,8 @@ from softdmp_jax.policies import learner_of
 from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.results import ResultsFolder
 from softdmp_jax.tabular.learning import TabularHParams, make_train
-from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze
-from softdmp_jax.tabular.qvi import q_value_iteration
+from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze, layout_grid_maze
+from softdmp_jax.tabular.qvi import greedy_steps_to_goal, q_value_iteration
 
 
 def build_mdp(cfg: dict) -> TabularMDP:
@@ -41,6 +41,9 @@ def build_mdp(cfg: dict) -> TabularMDP:
   compilation)."""
   if cfg["kind"] == "chain":
     return chain(cfg["n_states"], cfg["edge_reward"])
+  if cfg["kind"] == "layout":
+    return layout_grid_maze(cfg["maze"], bump_reward=cfg["bump_reward"],
+                            goal_reward=cfg["goal_reward"])
   return grid_maze(cfg["maze"], bump_reward=cfg["bump_reward"], goal_reward=cfg["goal_reward"])
 
 
@@ -156,7 +159,12 @@ def _run_qvi(cfg, mdp, out_dir, progress, log):
   t = time.perf_counter()
   res = jax.device_get(solve(jnp.asarray(etas)))
   log(f"  solved in {time.perf_counter() - t:.2f} s (including compilation)")
-  rows, figures = report.qvi_report(cfg, mdp, out_dir, etas, res)
+  steps = None
+  if mdp.next_state is not None and bool(np.asarray(mdp.absorbing).any()):
+    # what acting greedily on each fixed point does from the start (the `greedy` reading)
+    greedy = jax.jit(jax.vmap(lambda q: greedy_steps_to_goal(mdp, q, mdp.num_states)))
+    steps = np.asarray(greedy(jnp.asarray(res.q)))
+  rows, figures = report.qvi_report(cfg, mdp, out_dir, etas, res, steps)
   if not all(r["converged"] for r in rows):
     log("  warning: some etas hit max_iters before tol; see summary.csv")
   log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, {', '.join(figures)})")

@@ -101,7 +101,7 @@ def test_list_shows_shipped_sweeps(capsys):
   assert cli.main(["list"]) == 0
   out = capsys.readouterr().out
   for name in ("chain_eta", "gridworld_qvi", "gridworld_qlearning", "smoke_maze", "umaze",
-               "tmaze", "three_room", "umaze_behaviour", "umaze_fast_probe"):
+               "tmaze", "three_room", "umaze_behaviour", "umaze_fast_probe", "maze_layouts_qvi"):
     assert name in out
   assert "invalid" not in out
 
@@ -121,6 +121,29 @@ def test_qvi_sweep_writes_results(tmp_path):
   manifest = json.load(open(out / "manifest.json"))
   assert manifest["versions"]["jax"] and manifest["device"]["platform"] == "cpu"
   assert json.load(open(out / "config.json"))["qvi"]["eta"][1] == 0.0
+
+
+def test_layout_qvi_sweep_reaches_the_goal_by_the_shortest_path(tmp_path):
+  """The robot T-maze's own cell grid as a grid world (mdp.kind = "layout"): one state per
+  free cell, start and goal where the layout puts the robot and the goal post, and acting
+  greedily on the max operator's fixed point takes a breadth-first search's fewest moves."""
+  from softdmp_jax.envs.layout import load_layout
+  from softdmp_jax.tabular.mdp import layout_grid_maze
+  from test_tabular import _bfs_steps
+
+  layout, m = load_layout("tmaze"), layout_grid_maze("tmaze", -0.5, 5.0)
+  assert m.name == "tmaze"
+  assert m.num_states == sum(row.count(".") + row.count("S") + row.count("G")
+                             for row in layout.grid)
+  rows = len(layout.grid)
+  metres = lambda s: (m.cells[s][1] * layout.cell, (rows - 1 - m.cells[s][0]) * layout.cell)
+  np.testing.assert_allclose(metres(int(m.start)), layout.start)
+  np.testing.assert_allclose(metres(int(np.flatnonzero(m.absorbing)[0])), layout.goal)
+  assert cli.main(["sweep", "maze_layouts_qvi", "--no-progress", "--out", str(tmp_path),
+                   "--set", "mdp.maze=tmaze", "--set", "qvi.eta=[inf]"]) == 0
+  row, = csv.DictReader(open(tmp_path / "maze_layouts_qvi" / "summary.csv"))
+  shortest = _bfs_steps(np.asarray(m.next_state), np.asarray(m.absorbing), m.start)
+  assert int(row["greedy_steps_to_goal"]) == shortest > 0
 
 
 def test_learning_sweep_small(tmp_path):

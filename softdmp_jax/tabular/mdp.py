@@ -210,6 +210,31 @@ def grid_maze(path_or_text: str | os.PathLike = "gridworld_umaze_9x9", bump_rewa
                         cells=tuple(cells), action_names=GRID_ACTIONS)
 
 
+def layout_grid_maze(name_or_path: str | os.PathLike, bump_reward: float = -0.1,
+                     goal_reward: float = 0.0) -> TabularMDP:
+  """The grid world of a robot maze's own cell grid (mazes/umaze.txt, tmaze.txt,
+  three_room.txt; envs.layout): one state per free cell `cell` metres across, the cells
+  outside the maze (' ') counted as wall. Exact QVI on it asks what a backup's fixed point
+  does on the maze the deep agents learn, without sensing, function approximation or
+  physics (docs/reproduction.md, "Exact QVI on the robot mazes' own layouts").
+
+  Args:
+    name_or_path: a robot maze's name in mazes/ or a layout file (envs.layout.load_layout).
+    bump_reward: reward for a bump.
+    goal_reward: reward for entering the goal.
+
+  Returns:
+    a TabularMDP named after the maze, with `next_state` set.
+  """
+  from softdmp_jax.envs.layout import load_layout
+
+  layout = load_layout(name_or_path)
+  width = max(len(row) for row in layout.grid)
+  text = "\n".join(row.ljust(width).replace(" ", "#") for row in layout.grid)
+  mdp = grid_maze(text, bump_reward, goal_reward)
+  return mdp.replace(name=layout.name)
+
+
 def scaled_umaze_text(scale: int) -> str:
   """The 9x9 U-maze grid world's layout (mazes/gridworld_umaze_9x9.txt) with every length
   times `scale`: a divider `scale` cells wide from row `scale` to row 6 scale - 1 (gaps of

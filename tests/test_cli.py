@@ -17,7 +17,7 @@ from softdmp_jax.config import ConfigError, load_config
     ("qvi.eta=[0.0, nan]", "qvi.eta[1]: NaN is not allowed as an eta"),
     ("qvi.etta=[1.0]", "unknown key 'qvi.etta'"),
     ("solver.tol=1e-3", "unknown section 'solver'"),
-    ("mdp.kind='torus'", "mdp.kind: must be one of ['grid', 'chain']"),
+    ("mdp.kind='torus'", "mdp.kind: must be one of ['grid', 'chain', 'layout']"),
     ("qvi.max_iters=1.5", "qvi.max_iters: expected an integer"),
 ])
 def test_bad_values_give_one_message_naming_the_key(override, fragment):

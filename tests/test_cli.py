@@ -97,6 +97,20 @@ def test_cli_rejects_malformed_maze_before_running(tmp_path, capsys):
   assert not (tmp_path / "gridworld_qvi").exists()
 
 
+@pytest.mark.parametrize("overrides,fragment", [
+    (["mdp.kind='grid'"], 'robot maze\'s layout; its cell grid as a grid world is '
+     'layout_grid_maze (mdp.kind = "layout")'),
+    (["mdp.maze='gridworld_umaze_9x9'"], 'a plain grid world file? grid_maze reads those'),
+])
+def test_grid_and_layout_files_mixed_up_say_which_kind_reads_them(tmp_path, capsys, overrides,
+                                                                  fragment):
+  args = [a for o in overrides for a in ("--set", o)]
+  code = cli.main(["sweep", "maze_layouts_qvi", *args, "--out", str(tmp_path)])
+  err = capsys.readouterr().err
+  assert code == 2 and fragment in err and err.count("\n") == 1
+  assert not (tmp_path / "maze_layouts_qvi").exists()
+
+
 def test_list_shows_shipped_sweeps(capsys):
   assert cli.main(["list"]) == 0
   out = capsys.readouterr().out

@@ -148,6 +148,10 @@ def read_grid(path_or_text: str | os.PathLike) -> tuple[str, list[str]]:
     raise MazeFormatError(f"{name}: the grid is empty")
   width = len(rows[0][1])
   for lineno, row in rows:
+    if "=" in row:
+      raise MazeFormatError(
+          f"{name}: line {lineno} is a header line ({row!r}): this is a robot maze's layout; "
+          f"its cell grid as a grid world is layout_grid_maze (mdp.kind = \"layout\")")
     if len(row) != width:
       raise MazeFormatError(
           f"{name}: line {lineno} has {len(row)} cells, expected {width} (the grid must be "
@@ -226,9 +230,15 @@ def layout_grid_maze(name_or_path: str | os.PathLike, bump_reward: float = -0.1,
   Returns:
     a TabularMDP named after the maze, with `next_state` set.
   """
-  from softdmp_jax.envs.layout import load_layout
+  from softdmp_jax.envs.layout import LayoutError, load_layout
 
-  layout = load_layout(name_or_path)
+  try:
+    layout = load_layout(name_or_path)
+  except LayoutError as e:
+    if "missing header" not in str(e):
+      raise
+    raise LayoutError(f"{e} (a plain grid world file? grid_maze reads those: mdp.kind = "
+                      f"\"grid\")") from None
   width = max(len(row) for row in layout.grid)
   text = "\n".join(row.ljust(width).replace(" ", "#") for row in layout.grid)
   mdp = grid_maze(text, bump_reward, goal_reward)

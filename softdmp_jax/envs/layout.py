@@ -95,7 +95,9 @@ def load_layout(name_or_path: str | os.PathLike) -> MazeLayout:
     lines.append(lineno)
   missing = sorted(set(HEADER_KEYS) - set(header) - {"start_heading_deg"})
   if missing:
-    raise LayoutError(f"{name}: missing header line {missing[0]} = ...")
+    hint = "" if header else (" (a plain grid world file? grid_maze reads those: mdp.kind = "
+                              "\"grid\")")  # no header at all: a tabular grid, not a layout
+    raise LayoutError(f"{name}: missing header line {missing[0]} = ...{hint}")
   if not grid:
     raise LayoutError(f"{name}: no grid")
   for key in ("cell", "wall", "wall_height"):

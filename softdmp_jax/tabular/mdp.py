@@ -230,15 +230,9 @@ def layout_grid_maze(name_or_path: str | os.PathLike, bump_reward: float = -0.1,
   Returns:
     a TabularMDP named after the maze, with `next_state` set.
   """
-  from softdmp_jax.envs.layout import LayoutError, load_layout
+  from softdmp_jax.envs.layout import load_layout
 
-  try:
-    layout = load_layout(name_or_path)
-  except LayoutError as e:
-    if "missing header" not in str(e):
-      raise
-    raise LayoutError(f"{e} (a plain grid world file? grid_maze reads those: mdp.kind = "
-                      f"\"grid\")") from None
+  layout = load_layout(name_or_path)
   width = max(len(row) for row in layout.grid)
   text = "\n".join(row.ljust(width).replace(" ", "#") for row in layout.grid)
   mdp = grid_maze(text, bump_reward, goal_reward)

@@ -115,9 +115,20 @@ def test_list_shows_shipped_sweeps(capsys):
   assert cli.main(["list"]) == 0
   out = capsys.readouterr().out
   for name in ("chain_eta", "gridworld_qvi", "gridworld_qlearning", "smoke_maze", "umaze",
-               "tmaze", "three_room", "umaze_behaviour", "umaze_fast_probe", "maze_layouts_qvi"):
+               "tmaze", "three_room", "umaze_behaviour", "umaze_fast_probe", "maze_layouts_qvi",
+               "umaze_fast_grid", "tmaze_fast_grid", "three_room_fast_grid"):
     assert name in out
   assert "invalid" not in out
+
+
+def test_fast_grids_of_the_three_mazes_run_as_one_program(capsys):
+  """The fast task's grids differ only in their maze: any of them run as one batch (the
+  documented GPU command pairs two). --dry-run checks the configs and loads the mazes."""
+  assert cli.main(["sweep", "umaze_fast_grid", "tmaze_fast_grid", "three_room_fast_grid",
+                   "--dry-run"]) == 0
+  cfgs = json.loads(capsys.readouterr().out)
+  assert [c["env"]["maze"] for c in cfgs] == ["umaze", "tmaze", "three_room"]
+  assert {len(c["run"]) for c in cfgs} == {6}
 
 
 def test_qvi_sweep_writes_results(tmp_path):

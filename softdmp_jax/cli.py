@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from softdmp_jax.deep.networks import CONVS
@@ -130,17 +131,70 @@ def _cmd_bench(args) -> int:
       print(f"softdmp: --{name.replace('_', '-')} must be positive integers, got {values}",
             file=sys.stderr)
       return 2
+  if args.timesteps is not None and not all(math.isfinite(t) and t > 0 for t in args.timesteps):
+    print(f"softdmp: --timesteps must be positive seconds, got {args.timesteps}",
+          file=sys.stderr)
+    return 2
+  cfgs = None
+  if args.config:
+    problem = _bench_config_problem(args)
+    if problem:
+      print(f"softdmp: {problem}", file=sys.stderr)
+      return 2
+    from softdmp_jax.config import ConfigError, load_config
+    from softdmp_jax.envs.layout import LayoutError
+    from softdmp_jax.sweeps import prepare
+
+    try:  # checked as `softdmp sweep` checks them, before anything compiles
+      cfgs = [load_config(c, args.set or []) for c in args.config]
+      plan = prepare(cfgs)
+    except (ConfigError, LayoutError, FileNotFoundError) as err:
+      print(f"softdmp: {err}", file=sys.stderr)
+      return 2
+    if plan.kind != "maze_learning":
+      print(f"softdmp: bench --config takes maze_learning sweeps; "
+            f"{cfgs[0]['experiment']['name']} is a {plan.kind} sweep", file=sys.stderr)
+      return 2
+  elif args.set:
+    print("softdmp: --set needs --config", file=sys.stderr)
+    return 2
+  if args.timesteps:
+    from softdmp_jax.envs.maze_env import MazeOptions
+    from softdmp_jax.options import OptionError
+
+    period = cfgs[0]["env"]["control_period"] if cfgs else MazeOptions().control_period
+    try:
+      for t in args.timesteps:
+        MazeOptions(control_period=period, timestep=t)
+    except OptionError as err:
+      print(f"softdmp: --timesteps: {err}", file=sys.stderr)
+      return 2
   if args.target == "agents":
     from softdmp_jax.deep import bench as agent_bench
 
-    return agent_bench.main(args)
+    return agent_bench.main(args, cfgs)
   if args.target == "env":
     from softdmp_jax.envs import bench as env_bench
 
-    return env_bench.main(args)
+    return env_bench.main(args, cfgs[0] if cfgs else None)
   from softdmp_jax import bench
 
   return bench.main(args)
+
+
+def _bench_config_problem(args) -> str | None:
+  """Why `bench --config` cannot take these flags (the config fixes what they set), if so."""
+  if args.target == "tabular":
+    return "bench tabular has no --config"
+  if args.target == "env" and len(args.config) > 1:
+    return "bench env --config takes one sweep"
+  fixed = {"--agents": args.agents, "--buffer-size": args.buffer_size,
+           "--quick": args.quick or None, "--maze": args.maze, "--robots": args.robots}
+  given = [flag for flag, value in fixed.items() if value is not None]
+  if given:
+    return (f"{', '.join(given)} cannot go with --config, which sets them (override a "
+            f"config value with --set, e.g. --set learning.seeds=2)")
+  return None
 
 
 def _cmd_render(args) -> int:
@@ -230,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--seeds", type=int, default=None, help="seeds of the learning grid")
   sp.add_argument("--etas", type=int, default=None, help="etas of the learning grid")
   sp.add_argument("--steps", type=int, default=None, help="steps per agent or env")
-  sp.add_argument("--maze", default="umaze", help="env: the maze to time")
+  sp.add_argument("--maze", default=None, help="env: the maze to time (default umaze)")
   sp.add_argument("--batches", type=int, nargs="+", default=None, help="env: batch sizes")
   sp.add_argument("--random-walk", action="store_true",
                   help="env: also measure how often a random walk finds the goal")
@@ -239,19 +293,31 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--buffer-size", type=int, default=None,
                   help="agents: transitions per replay buffer (default 10,000; does the step's "
                        "time depend on the buffers' size?)")
-  sp.add_argument("--conv", nargs="+", default=["auto"], choices=CONVS,
-                  help="agents: convolution implementations to time (auto: patches on GPUs, "
-                       "lax elsewhere); the first is reported, the others are baselines")
-  sp.add_argument("--solver", nargs="+", default=["default"], choices=list(SOLVERS),
-                  help="env, agents: physics-solver presets to time, the first reported and "
-                       "the others its baselines (envs.solvers.SOLVERS)")
+  sp.add_argument("--conv", nargs="+", default=None, choices=CONVS,
+                  help="agents: convolution implementations to time (default auto: patches "
+                       "on GPUs, lax elsewhere); the first is reported, the others are "
+                       "baselines")
+  sp.add_argument("--solver", nargs="+", default=None, choices=list(SOLVERS),
+                  help="env, agents: physics-solver presets to time (default: MazeOptions', "
+                       "or the --config's), the first reported and the others its baselines "
+                       "(envs.solvers.SOLVERS)")
+  sp.add_argument("--config", nargs="+", default=None, metavar="SWEEP",
+                  help="agents: time the program of these maze sweeps run as one batch "
+                       "(their env, agents, network, buffers, robots) instead of the "
+                       "benchmark's own; env: the maze and task of the first one's [env]")
+  sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                  help="with --config: override a config value, as `softdmp sweep --set`")
   sp.add_argument("--ls-iterations", nargs="+", type=int, default=[None],
                   help="agents: physics line-search caps to time (MuJoCo's default: 50); env "
                        "--accuracy: the caps to check (default 20 8 5)")
+  sp.add_argument("--timesteps", nargs="+", type=float, default=None,
+                  help="agents: physics timesteps to time (MazeOptions.timestep; the control "
+                       "period must be a multiple); env --accuracy: the timesteps to check "
+                       "against the C engine at the task's own")
   sp.add_argument("--accuracy", action="store_true",
                   help="env: also check the physics against MuJoCo's C engine on wall-pressing "
                        "paths, for each --ls-iterations cap")
-  sp.add_argument("--robots", nargs="+", type=int, default=[1],
+  sp.add_argument("--robots", nargs="+", type=int, default=None,
                   help="agents: robots per agent to time (learning.robots; 1 is the paper's)")
   sp.add_argument("--breakdown", action="store_true",
                   help="agents: also time the parts of a step (physics, act, learn) apart")

@@ -259,17 +259,8 @@ def load_config(path: str | pathlib.Path, overrides: list[str] = (),
   methods (rerun part of a grid, say the MaxPain rows at another alpha-). Returns the
   resolved config (defaults filled in) or raises ConfigError with one message naming the
   file and the key."""
-  path = pathlib.Path(path)
-  if not path.is_file() and (SWEEP_DIR / path).is_file():
-    path = SWEEP_DIR / path
-  if not path.is_file() and (SWEEP_DIR / f"{path}.toml").is_file():
-    path = SWEEP_DIR / f"{path}.toml"
-  if not path.is_file():
-    raise ConfigError(f"{path}: no such sweep config; `softdmp list` shows the shipped ones")
-  try:
-    raw = tomllib.loads(path.read_text())
-  except tomllib.TOMLDecodeError as err:
-    raise ConfigError(f"{path}: not valid TOML: {err}") from None
+  path = _find(path)
+  raw = _read_extended(path, ())
   for text in overrides:
     keys, value = _parse_override(text)
     node = raw
@@ -281,6 +272,48 @@ def load_config(path: str | pathlib.Path, overrides: list[str] = (),
   if methods is not None:
     raw["run"] = _select_runs(str(path), raw.get("run", []), methods)
   return validate(raw, str(path))
+
+
+def _find(path: str | pathlib.Path, near: pathlib.Path = SWEEP_DIR) -> pathlib.Path:
+  """A sweep config's file: a path, or a name in `near` (with or without .toml) or sweeps/."""
+  path = pathlib.Path(path)
+  for candidate in (path, near / path, near / f"{path}.toml", SWEEP_DIR / path,
+                    SWEEP_DIR / f"{path}.toml"):
+    if candidate.is_file():
+      return candidate
+  raise ConfigError(f"{path}: no such sweep config; `softdmp list` shows the shipped ones")
+
+
+def _read(path: pathlib.Path) -> dict:
+  try:
+    return tomllib.loads(path.read_text())
+  except tomllib.TOMLDecodeError as err:
+    raise ConfigError(f"{path}: not valid TOML: {err}") from None
+
+
+def _read_extended(path: pathlib.Path, seen: tuple) -> dict:
+  """A config's raw tables over those of the config its experiment.extends names (a name
+  beside it or in sweeps/, itself possibly extending another): each section's keys replace
+  the base's one by one, a [[run]] list replaces the base's whole, and the name never comes
+  from the base (results/NAME/ is each config's own)."""
+  raw = _read(path)
+  experiment = raw.get("experiment", {})
+  base_name = experiment.pop("extends", None) if isinstance(experiment, dict) else None
+  if base_name is None:
+    return raw
+  if not isinstance(base_name, str):
+    raise ConfigError(f"{path}: experiment.extends must be a config's name (got {base_name!r})")
+  base_path = _find(base_name, path.parent)
+  if base_path.resolve() in seen + (path.resolve(),):
+    raise ConfigError(f"{path}: experiment.extends = {base_name!r} makes a cycle")
+  base = _read_extended(base_path, seen + (path.resolve(),))
+  base.get("experiment", {}).pop("name", None)
+  for section, table in raw.items():
+    if isinstance(table, dict) and isinstance(base.get(section), dict):
+      base[section] = {**base[section], **table}
+    else:  # [[run]], or a malformed section that validation names
+      base[section] = table
+  return base
 
 
 def _select_runs(where: str, runs, methods: list[str]) -> list:

@@ -131,6 +131,43 @@ def test_fast_grids_of_the_three_mazes_run_as_one_program(capsys):
   assert {len(c["run"]) for c in cfgs} == {6}
 
 
+def test_a_config_extends_another():
+  """experiment.extends: a config is its base's values with its own replacing them key by
+  key, a [[run]] list replacing the base's, never the base's name; chains resolve, cycles and
+  bad bases give one message."""
+  base, tmaze = load_config("umaze_fast_grid"), load_config("tmaze_fast_grid")
+  assert tmaze["experiment"]["name"] == "tmaze_fast_grid" and tmaze["env"]["maze"] == "tmaze"
+  for section in ("env", "learning"):
+    assert {k: v for k, v in tmaze[section].items() if k != "maze"} == \
+        {k: v for k, v in base[section].items() if k != "maze"}
+  assert tmaze["run"] == base["run"]
+  assert load_config("three_room")["learning"]["alpha"] == 0.03  # the paper's, its own
+  assert load_config("tmaze")["learning"]["alpha"] == load_config("umaze")["learning"]["alpha"]
+
+
+def test_extends_chains_and_errors(tmp_path):
+  (tmp_path / "a.toml").write_text('[experiment]\nextends = "tmaze_fast_grid"\nname = "mine"\n'
+                                   '[learning]\nseeds = 2\n'
+                                   '[[run]]\nmethod = "dqn"\n')
+  cfg = load_config(tmp_path / "a.toml")  # a -> tmaze_fast_grid (in sweeps/) -> umaze_fast_grid
+  assert cfg["experiment"]["name"] == "mine" and cfg["env"]["maze"] == "tmaze"
+  assert cfg["learning"]["seeds"] == 2 and cfg["learning"]["robots"] == 8
+  assert [r["method"] for r in cfg["run"]] == ["dqn"]
+  (tmp_path / "b.toml").write_text('[experiment]\nextends = "c"\n')
+  (tmp_path / "c.toml").write_text('[experiment]\nextends = "b"\n')
+  with pytest.raises(ConfigError, match="makes a cycle"):
+    load_config(tmp_path / "b.toml")
+  (tmp_path / "d.toml").write_text('[experiment]\nextends = "no_such_base"\n')
+  with pytest.raises(ConfigError, match="no_such_base: no such sweep config"):
+    load_config(tmp_path / "d.toml")
+  (tmp_path / "e.toml").write_text('[experiment]\nextends = 3\n')
+  with pytest.raises(ConfigError, match="extends must be a config's name"):
+    load_config(tmp_path / "e.toml")
+  (tmp_path / "f.toml").write_text('[experiment]\nextends = "umaze_fast_grid"\n[env]\nmaz = 1\n')
+  with pytest.raises(ConfigError, match="unknown key 'env.maz'"):
+    load_config(tmp_path / "f.toml")
+
+
 def test_qvi_sweep_writes_results(tmp_path):
   assert cli.main(["sweep", "gridworld_qvi", "--no-progress", "--out", str(tmp_path),
                    "--set", "qvi.eta=[-inf, 0.0, inf]"]) == 0
@@ -212,10 +249,45 @@ def test_process_shares_cover_the_grid_once():
     (["agents", "--agents", "-3"], "--agents must be a positive integer"),
     (["env", "--batches", "16", "0"], "--batches must be positive integers"),
     (["agents", "--ls-iterations", "20", "0"], "--ls-iterations must be positive integers"),
+    (["agents", "--timesteps", "0.02", "nan"], "--timesteps must be positive seconds"),
+    (["agents", "--timesteps", "0.03"], "must be a multiple of timestep (0.03)"),
+    (["agents", "--config", "umaze_fast_grid", "--timesteps", "0.03"],
+     "control_period (0.4) must be a multiple of timestep (0.03)"),
+    (["agents", "--config", "umaze_fast_grid", "--agents", "3"],
+     "--agents cannot go with --config"),
+    (["agents", "--config", "umaze_fast_grid", "--maze", "umaze", "--robots", "2"],
+     "--maze, --robots cannot go with --config"),
+    (["agents", "--set", "learning.seeds=2"], "--set needs --config"),
+    (["agents", "--config", "no_such_sweep"], "no such sweep config"),
+    (["agents", "--config", "umaze_fast_grid", "--set", "learning.seedz=2"],
+     "unknown key 'learning.seedz'"),
+    (["agents", "--config", "chain_eta"], "takes maze_learning sweeps; chain_eta is a qvi"),
+    (["env", "--config", "umaze_fast_grid", "tmaze_fast_grid"], "takes one sweep"),
 ])
 def test_bench_sizes_are_checked_before_anything_compiles(flags, message, capsys):
   assert cli.main(["bench", *flags]) == 2
   assert message in capsys.readouterr().err
+
+
+def test_bench_config_times_the_sweeps_own_program():
+  """`bench agents --config` builds the grid `softdmp sweep` would run (its agents, env, learner
+  and robots), with only the chunk's length and the warm-up its own; `bench env --config`
+  takes the config's task."""
+  from softdmp_jax.deep.bench import config_setup
+  from softdmp_jax.envs.bench import config_task
+
+  cfgs = [load_config(c, ["learning.seeds=1"]) for c in ("umaze_fast_grid", "tmaze_fast_grid")]
+  setup = config_setup(cfgs, steps=7, ls_iterations=5)
+  assert len(setup.keys) == 12 and setup.hp.epsilon.shape == (12,)  # 2 mazes x 6 runs x 1 seed
+  assert setup.info["maze"] == "umaze_fast_grid+tmaze_fast_grid"
+  assert setup.cfg.robots == 8 and setup.cfg.buffer_size == 80_000 and setup.cfg.hidden == 64
+  assert setup.cfg.chunk_steps == setup.cfg.n_steps == 7 and setup.cfg.min_replay == 64
+  o = setup.env.options
+  assert (o.linear_velocity, o.control_period, o.ls_iterations, o.substeps) == (0.26, 0.4, 5, 20)
+  assert config_setup(cfgs[:1], 7, timestep=0.04).env.options.substeps == 10
+  task = config_task(cfgs[0])
+  assert task["linear_velocity"] == 0.26 and task["ls_iterations"] == 20
+  assert "image_size" not in task and "obs_keys" not in task
 
 
 def test_redraw_rebuilds_a_committed_sweep_from_its_files(tmp_path, capsys):

@@ -9,6 +9,7 @@ a full grid of `--grid-steps` steps per agent. The paper's simulator is real-tim
 """
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import functools
 import pathlib
@@ -16,11 +17,13 @@ import time
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from softdmp_jax import profiling, results
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.agent import DeepConfig, DeepHParams, hparams_for, make_train, stack_hparams
+from softdmp_jax.deep.agent import (DeepConfig, DeepHParams, hparams_for, make_train,
+                                   needs_separate_buffers, stack_hparams)
 from softdmp_jax.deep.networks import resolve_conv
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.envs.solvers import SOLVERS
@@ -50,21 +53,72 @@ class Prepared(NamedTuple):
   chunk: object  # the compiled chunk of `steps` steps
 
 
-def measure(maze: str, agents: int, steps: int, image: int, beams: int,
-            buffer_size: int, conv: str = "auto", ls_iterations: int | None = None,
-            solver: str = "default", robots: int = 1) -> tuple[dict, Prepared]:
-  physics = dict(SOLVERS[solver])
-  if ls_iterations is not None:
-    physics["ls_iterations"] = ls_iterations
+class Setup(NamedTuple):
+  """One program to time: its env, static config and agents (hyperparameters and keys), and
+  what the report says it is."""
+
+  env: object
+  cfg: DeepConfig
+  hp: DeepHParams
+  keys: jax.Array
+  info: dict
+
+
+def synthetic_setup(maze: str, agents: int, steps: int, image: int, beams: int,
+                    buffer_size: int, conv: str = "auto", ls_iterations: int | None = None,
+                    solver: str = "default", timestep: float | None = None,
+                    robots: int = 1) -> Setup:
+  """The benchmark's own program: `agents` agents in the grid's proportions (`grid_like`)."""
+  physics = _physics(solver, ls_iterations, timestep)
   env = make_env(maze, n_beams=beams, image_size=(image, image) if image else None,
                  obs_keys=("lidar", "image") if image else ("lidar",), final_obs=True,
                  **physics)
-  ls_iterations = env.options.ls_iterations
   cfg = DeepConfig(n_steps=steps, chunk_steps=steps, buffer_size=buffer_size,
                    min_replay=min(64, buffer_size), conv=conv, robots=robots)
-  trainer = make_train(env, cfg)
-  hp = grid_like(agents)
   keys = jax.random.split(jax.random.key(0), agents)
+  return Setup(env, cfg, grid_like(agents), keys,
+               {"maze": maze, "image": image, "beams": beams, "solver": solver})
+
+
+def _physics(solver: str | None, ls_iterations: int | None, timestep: float | None) -> dict:
+  """MazeOptions keywords of a solver preset with a line-search cap and a timestep, if given."""
+  physics = dict(SOLVERS[solver]) if solver else {}
+  if ls_iterations is not None:
+    physics["ls_iterations"] = ls_iterations
+  if timestep is not None:
+    physics["timestep"] = timestep
+  return physics
+
+
+def config_setup(cfgs: list[dict], steps: int, conv: str | None = None,
+                 ls_iterations: int | None = None, solver: str | None = None,
+                 timestep: float | None = None) -> Setup:
+  """The program of sweep configs run as one batch (`softdmp sweep A B`): their env, agents,
+  network, buffers and robots per agent, so that the step timed is the grid's own. Only the
+  chunk is `steps` long and the modules learn from 64 transitions on (not min_replay), so
+  that every timed update is live; conv, ls_iterations and a solver preset, if given,
+  replace the config's."""
+  from softdmp_jax.config import deep_config
+  from softdmp_jax.deep.sweep import build_grid
+  from softdmp_jax.sweeps import load_task
+
+  physics = _physics(solver, ls_iterations, timestep)
+  cfgs = [{**c, "env": {**c["env"], **physics}} for c in cfgs]
+  grid = build_grid(cfgs, [load_task(c) for c in cfgs], log=lambda *a: None)
+  learning = cfgs[0]["learning"]
+  cfg = dataclasses.replace(deep_config(learning), n_steps=steps, chunk_steps=steps,
+                            min_replay=min(64, learning["buffer_size"]),
+                            min_replay_negative=0, conv=conv or learning["conv"])
+  env = cfgs[0]["env"]
+  return Setup(grid.env, cfg, grid.hp, grid.keys,
+               {"maze": grid.name, "image": env["image_height"], "beams": env["n_beams"],
+                "solver": solver or "config"})
+
+
+def measure(setup: Setup) -> tuple[dict, Prepared]:
+  env, cfg, hp, keys = setup.env, setup.cfg, setup.hp, setup.keys
+  agents, steps = len(keys), cfg.chunk_steps
+  trainer = make_train(env, cfg, separate_buffers=needs_separate_buffers(hp.learner))
   t = time.perf_counter()
   state = jax.jit(trainer.init)(keys, hp)
   jax.block_until_ready(state.t)
@@ -79,17 +133,27 @@ def measure(maze: str, agents: int, steps: int, image: int, beams: int,
   jax.block_until_ready(state.t)
   run_s = time.perf_counter() - t
   rate = agents * steps / run_s
-  row = {"maze": maze, "agents": agents, "steps": steps, "image": image, "beams": beams,
-         "buffer_size": buffer_size, "conv": resolve_conv(conv),
-         "ls_iterations": ls_iterations, "solver": solver,
-         "iterations": env.options.iterations, "tolerance": env.options.tolerance,
-         "max_contacts": env.options.max_contacts, "robots": robots, "init_s": init_s,
-         "compile_s": compile_s,
-         "run_s": run_s, "agent_steps_per_s": rate, "robot_steps_per_s": rate * robots,
+  o = env.options
+  row = {**setup.info, "agents": agents, "steps": steps, "buffer_size": cfg.buffer_size,
+         "conv": resolve_conv(cfg.conv), "ls_iterations": o.ls_iterations,
+         "iterations": o.iterations, "tolerance": o.tolerance,
+         "max_contacts": o.max_contacts, "timestep": o.timestep, "substeps": o.substeps, "robots": cfg.robots,
+         "init_s": init_s, "compile_s": compile_s,
+         "run_s": run_s, "agent_steps_per_s": rate, "robot_steps_per_s": rate * cfg.robots,
          "step_ms": 1e3 * run_s / steps,
          "replay_bytes_per_agent": rb.nbytes(state.replay) / agents,
-         "vs_gazebo": rate * robots * GAZEBO_STEP_S}  # real-time robots simulated
+         "vs_gazebo": rate * cfg.robots * GAZEBO_STEP_S,  # real-time robots simulated
+         "fingerprint": fingerprint(state)}
   return row, Prepared(env, trainer, hp, state, chunk)
+
+
+def fingerprint(state) -> dict:
+  """A few sums of the state after the timed chunks: two runs of one program (say, under
+  other XLA flags, which must not change what it computes) give the same ones."""
+  get = lambda x: np.asarray(jax.device_get(x), np.float64)
+  return {"episodes": int(get(state.episodes.count).sum()), "loss_sum": float(get(state.loss).sum()),
+          "return_sum": float(get(state.episodes.ret).sum()),
+          "pose_sum": float(get(state.env.data.qpos).sum())}
 
 
 def _time_loop(body, state, hp, steps: int) -> float:
@@ -124,9 +188,13 @@ def breakdown(row: dict, prepared: Prepared) -> dict:
     with jax.default_matmul_precision("tensorfloat32"):
       return jax.vmap(trainer.learn)(s, h)
 
-  transition = jax.tree.map(lambda x: x[:, 0, 0], state.replay.data)  # one per agent
-  route = jax.numpy.stack([jax.numpy.arange(agents) % 2 == 0,
-                           jax.numpy.arange(agents) % 2 == 1], axis=1)
+  robots, k = row["robots"], state.replay.ptr.shape[-1]
+  route = jnp.arange(agents)[:, None] % k == jnp.arange(k)  # [agents, buffers]
+  if robots == 1:  # one transition per agent, as `act` writes it
+    transition = jax.tree.map(lambda x: x[:, 0, 0], state.replay.data)
+  else:  # each agent's robots' transitions, all to one buffer
+    transition = jax.tree.map(lambda x: x[:, 0, :robots], state.replay.data)
+    route = jnp.broadcast_to(route[:, None], (agents, robots, k))
 
   def store(s, h, add=rb.add):
     return s.replace(replay=jax.vmap(add)(s.replay, transition, route))
@@ -135,8 +203,8 @@ def breakdown(row: dict, prepared: Prepared) -> dict:
   parts = {"env_step": physics, "replay_add": store, "replay_add_hinted": store_hinted,
            "act": jax.vmap(trainer.act),
            "learn": jax.vmap(trainer.learn), "learn_tf32": learn_tf32}
-  out = {k: row[k] for k in ("maze", "agents", "image", "beams", "buffer_size", "conv",
-                              "solver", "ls_iterations", "steps")}
+  out = {k: row[k] for k in ("maze", "agents", "robots", "image", "beams", "buffer_size",
+                              "conv", "solver", "ls_iterations", "substeps", "steps")}
   for name, body in parts.items():
     out[f"{name}_ms"] = 1e3 * _time_loop(body, state, hp, steps)
   out["whole_step_ms"] = row["step_ms"]
@@ -149,31 +217,47 @@ def _variant(row: dict) -> str:
   """What a measured row varied, as its report names it."""
   return (f"conv={row['conv']}, solver={row['solver']} (iterations {row['iterations']}, "
           f"ls_iterations {row['ls_iterations']}, tolerance {row['tolerance']:g}, "
-          f"max_contacts {row['max_contacts']}), robots per agent {row.get('robots', 1)}")
+          f"max_contacts {row['max_contacts']}, {row['substeps']} substeps of "
+          f"{row.get('timestep', 0.02):g} s), robots per "
+          f"agent {row.get('robots', 1)}")
 
 
-def main(args) -> int:
+def main(args, cfgs: list[dict] | None = None) -> int:
+  """cfgs: sweep configs (`--config`): time their grid's own program instead of the
+  benchmark's."""
   started = dt.datetime.now(dt.timezone.utc)
   info = results.device_info()
   quick = args.quick
-  agents = args.agents or (4 if quick else 85)
   steps = args.steps or (50 if quick else 500)
-  image = 8 if quick else 32
-  beams = 8 if quick else 24
-  buffer_size = args.buffer_size or (256 if quick else 10_000)
-  print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: "
-        f"{args.maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} beams, "
-        f"buffers of {buffer_size}")
+  if cfgs:
+    variants = [(c, sol, ls, ts, None) for c in (args.conv or [None])
+                for sol in (args.solver or [None]) for ls in args.ls_iterations
+                for ts in args.timesteps or [None]]
+    make = lambda conv, sol, ls, ts, _: config_setup(cfgs, steps, conv, ls, sol, ts)
+    print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: the "
+          f"program of {' + '.join(c['experiment']['name'] for c in cfgs)}, {steps} steps")
+  else:
+    agents = args.agents or (4 if quick else 85)
+    image = 8 if quick else 32
+    beams = 8 if quick else 24
+    buffer_size = args.buffer_size or (256 if quick else 10_000)
+    variants = [(c, sol, ls, ts, n) for c in (args.conv or ["auto"])
+                for sol in (args.solver or ["default"]) for ls in args.ls_iterations
+                for ts in args.timesteps or [None] for n in args.robots or [1]]
+    maze = args.maze or "umaze"
+    make = lambda conv, sol, ls, ts, n: synthetic_setup(maze, agents, steps, image, beams,
+                                                        buffer_size, conv, ls, sol, ts, n)
+    print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: "
+          f"{maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} "
+          f"beams, buffers of {buffer_size}")
   rows, first = [], None
   # the first variant is the one reported; the others are baselines, each with its ratio
-  variants = [(c, sol, ls, n) for c in args.conv for sol in args.solver
-              for ls in args.ls_iterations for n in args.robots]
-  for conv, sol, ls, robots in variants:
-    r, prepared = measure(args.maze, agents, steps, image, beams, buffer_size, conv, ls, sol,
-                          robots)
+  for variant in variants:
+    r, prepared = measure(make(*variant))
     if first is None and (args.breakdown or args.profile):  # kept; else freed at once
       first = prepared
     del prepared
+    agents = r["agents"]
     grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
     r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
     ratio = (f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x the time of "

@@ -133,33 +133,40 @@ def task_horizon(maze: str, gamma=(0.9, 0.99), **options) -> dict:
           "goal_value_at_start": {str(g): o.goal_reward * g ** steps for g in gamma}}
 
 
-def solver_accuracy(maze: str, caps, n_paths: int = 8) -> list[dict]:
-  """How far float32 MJX drifts with each line-search cap in `caps` (the other solver settings
-  the defaults), on `n_paths` wall-pressing paths of 320 control steps: the max |qpos| error
-  per path against the float64 C engine and against MJX at MuJoCo's own settings, and the
-  fraction of steps whose collision flag agrees with the C engine's contacts."""
+def solver_accuracy(maze: str, caps, n_paths: int = 8, task: dict | None = None,
+                    timesteps=(None,)) -> list[dict]:
+  """How far float32 MJX drifts with each line-search cap in `caps` and physics timestep in
+  `timesteps` (None: the task's; the other solver settings the defaults, or `task`'s), on
+  `n_paths` wall-pressing paths of 320 control steps: the max |qpos| error per path, after
+  each control step, against the float64 C engine and against MJX at MuJoCo's own settings
+  (both at the task's timestep), and the fraction of steps whose collision flag agrees with
+  the C engine's contacts. task: MazeOptions keywords (a config's speed and control period)."""
   from softdmp_jax.envs import reference
 
-  kw = dict(image_size=None, obs_keys=("lidar",), start_noise_xy=0.0, start_noise_heading=0.0,
-            max_episode_steps=2000)
+  kw = {**(task or {}), **dict(image_size=None, obs_keys=("lidar",), start_noise_xy=0.0,
+                               start_noise_heading=0.0, max_episode_steps=2000)}
   base = make_env(maze, **kw)
-  mujoco_env = make_env(maze, **kw, **SOLVERS["mujoco"])  # its mj_model is the C reference's
+  # its mj_model is the C reference's
+  mujoco_env = make_env(maze, **{**kw, **SOLVERS["mujoco"]})
   paths = reference.wall_pressing_paths(n_paths)
   qpos0 = np.asarray(jax.jit(base.reset)(jax.random.key(0)).data.qpos, np.float64)
   c_ref = [reference.c_rollout(base, qpos0, p, mujoco_env.mj_model) for p in paths]
   at_mujoco = reference.mjx_roller(mujoco_env)
   mjx_ref = [np.asarray(at_mujoco(p).data.qpos) for p in paths]
   rows = []
-  for cap in caps:
-    roll = reference.mjx_roller(make_env(maze, **kw, ls_iterations=cap))
-    row = {"maze": maze, "ls_iterations": cap, "vs_c": [], "vs_mjx_mujoco": [], "flag_agree": []}
+  for timestep, cap in [(dt_, c) for dt_ in timesteps for c in caps]:
+    physics = {"ls_iterations": cap, **({} if timestep is None else {"timestep": timestep})}
+    env = make_env(maze, **{**kw, **physics})
+    roll = reference.mjx_roller(env)
+    row = {"maze": maze, "ls_iterations": cap, "timestep": env.options.timestep,
+           "reference_timestep": base.options.timestep, "vs_c": [], "vs_mjx_mujoco": [], "flag_agree": []}
     for p, (c_q, c_contact), m_q in zip(paths, c_ref, mjx_ref):
       out = roll(p)
       q = np.asarray(out.data.qpos)
       row["vs_c"].append(float(np.abs(q - c_q).max()))
       row["vs_mjx_mujoco"].append(float(np.abs(q - m_q).max()))
       row["flag_agree"].append(float(np.mean(np.asarray(out.info["collision"]) == c_contact)))
-    print(f"  line-search cap {cap:3d}: max |qpos| error vs C {max(row['vs_c']):.2e}, vs MJX at "
+    print(f"  timestep {env.options.timestep:g} s, line-search cap {cap:3d}: max |qpos| error vs C {max(row['vs_c']):.2e}, vs MJX at "
           f"MuJoCo's settings {max(row['vs_mjx_mujoco']):.2e} (per path: "
           f"{', '.join(f'{v:.1e}' for v in row['vs_mjx_mujoco'])}); collision flag agrees with "
           f"C in {100 * min(row['flag_agree']):.1f}-{100 * max(row['flag_agree']):.1f}% of steps",
@@ -168,11 +175,24 @@ def solver_accuracy(maze: str, caps, n_paths: int = 8) -> list[dict]:
   return rows
 
 
-def main(args) -> int:
+def config_task(cfg: dict) -> dict:
+  """The MazeOptions keywords of a sweep config's [env] but its sensors (the benchmark sets
+  its own): its speed, control period, physics solver, episode length."""
+  from softdmp_jax.config import maze_options
+
+  opts = maze_options(cfg["env"])
+  return {k: v for k, v in opts.items() if k not in ("image_size", "obs_keys", "final_obs")}
+
+
+def main(args, cfg: dict | None = None) -> int:
+  """cfg: a sweep config (`--config`), whose maze and task the benchmark uses."""
   quick = args.quick
   started = dt.datetime.now(dt.timezone.utc)
   info = results.device_info()
-  print(f"bench env on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}")
+  maze = cfg["env"]["maze"] if cfg else (args.maze or "umaze")
+  task = config_task(cfg) if cfg else {}
+  print(f"bench env on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: {maze}"
+        + (f", the task of {cfg['experiment']['name']}" if cfg else ""))
   on_cpu = info["platform"] == "cpu"
   batches = args.batches or ([1, 64] if quick else ([1, 16, 256, 1024] if on_cpu else
                                                      [1, 256, 4096, 16384, 32768]))
@@ -181,8 +201,8 @@ def main(args) -> int:
   for sensors_name, opts in (("lidar", dict(image_size=None, obs_keys=("lidar",))),
                              ("lidar+camera32", dict(image_size=(32, 32),
                                                      obs_keys=("lidar", "image")))):
-    for solver in args.solver:  # the first is reported; the others are its baselines
-      env = make_env(args.maze, **opts, **SOLVERS[solver])
+    for solver in args.solver or ["default"]:  # the first is reported, the rest baselines
+      env = make_env(maze, **{**task, **opts, **SOLVERS[solver]})
       for b in batches:
         r = measure(env, b, steps)
         r["sensors"], r["solver"] = sensors_name, solver
@@ -195,7 +215,8 @@ def main(args) -> int:
         print(f"  {sensors_name:15s} {solver:8s} batch {b:6d}: {r['env_steps_per_s']:12.0f} "
               f"env-steps/s (compile {r['compile_s']:.1f} s, state "
               f"{r['state_bytes_per_env'] / 1e3:.1f} kB/env){ratio}", flush=True)
-  report = {"date": f"{started:%Y-%m-%d}", "device": info, "maze": args.maze, "rows": rows}
+  report = {"date": f"{started:%Y-%m-%d}", "device": info, "maze": maze,
+            "config": cfg["experiment"]["name"] if cfg else None, "task": task, "rows": rows}
   if args.random_walk:
     caps = (50, 100) if quick else (500, 1000, 2000)
     report["random_walk"] = [random_walk_success(m, 16 if quick else args.walkers, caps)
@@ -205,9 +226,10 @@ def main(args) -> int:
       print(f"  random walk {r['maze']:10s} ({r['episodes']} episodes): {rates} steps")
   if args.accuracy:
     caps = [c for c in args.ls_iterations if c is not None] or [20, 8, 5]
-    report["accuracy"] = solver_accuracy(args.maze, caps, 2 if quick else 8)
+    report["accuracy"] = solver_accuracy(maze, caps, 2 if quick else 8, task,
+                                         args.timesteps or (None,))
   if args.random_walk:
-    report["horizon"] = [task_horizon(m) for m in ("umaze", "tmaze", "three_room")]
+    report["horizon"] = [task_horizon(m, **task) for m in ("umaze", "tmaze", "three_room")]
     for r in report["horizon"]:
       worth = ", ".join(f"{v:.2g} at gamma {g}" for g, v in r["goal_value_at_start"].items())
       print(f"  shortest path {r['maze']:10s}: {r['path_m']:.2f} m = {r['steps']:.0f} control "

@@ -137,7 +137,8 @@ def measure(setup: Setup) -> tuple[dict, Prepared]:
   row = {**setup.info, "agents": agents, "steps": steps, "buffer_size": cfg.buffer_size,
          "conv": resolve_conv(cfg.conv), "ls_iterations": o.ls_iterations,
          "iterations": o.iterations, "tolerance": o.tolerance,
-         "max_contacts": o.max_contacts, "timestep": o.timestep, "substeps": o.substeps, "robots": cfg.robots,
+         "max_contacts": o.max_contacts, "timestep": o.timestep, "substeps": o.substeps,
+         "robots": cfg.robots,
          "init_s": init_s, "compile_s": compile_s,
          "run_s": run_s, "agent_steps_per_s": rate, "robot_steps_per_s": rate * cfg.robots,
          "step_ms": 1e3 * run_s / steps,
@@ -151,7 +152,8 @@ def fingerprint(state) -> dict:
   """A few sums of the state after the timed chunks: two runs of one program (say, under
   other XLA flags, which must not change what it computes) give the same ones."""
   get = lambda x: np.asarray(jax.device_get(x), np.float64)
-  return {"episodes": int(get(state.episodes.count).sum()), "loss_sum": float(get(state.loss).sum()),
+  return {"episodes": int(get(state.episodes.count).sum()),
+          "loss_sum": float(get(state.loss).sum()),
           "return_sum": float(get(state.episodes.ret).sum()),
           "pose_sum": float(get(state.env.data.qpos).sum())}
 
@@ -218,8 +220,7 @@ def _variant(row: dict) -> str:
   return (f"conv={row['conv']}, solver={row['solver']} (iterations {row['iterations']}, "
           f"ls_iterations {row['ls_iterations']}, tolerance {row['tolerance']:g}, "
           f"max_contacts {row['max_contacts']}, {row['substeps']} substeps of "
-          f"{row.get('timestep', 0.02):g} s), robots per "
-          f"agent {row.get('robots', 1)}")
+          f"{row['timestep']:g} s), robots per agent {row['robots']}")
 
 
 def main(args, cfgs: list[dict] | None = None) -> int:

@@ -159,14 +159,16 @@ def solver_accuracy(maze: str, caps, n_paths: int = 8, task: dict | None = None,
     env = make_env(maze, **{**kw, **physics})
     roll = reference.mjx_roller(env)
     row = {"maze": maze, "ls_iterations": cap, "timestep": env.options.timestep,
-           "reference_timestep": base.options.timestep, "vs_c": [], "vs_mjx_mujoco": [], "flag_agree": []}
+           "reference_timestep": base.options.timestep, "vs_c": [], "vs_mjx_mujoco": [],
+           "flag_agree": []}
     for p, (c_q, c_contact), m_q in zip(paths, c_ref, mjx_ref):
       out = roll(p)
       q = np.asarray(out.data.qpos)
       row["vs_c"].append(float(np.abs(q - c_q).max()))
       row["vs_mjx_mujoco"].append(float(np.abs(q - m_q).max()))
       row["flag_agree"].append(float(np.mean(np.asarray(out.info["collision"]) == c_contact)))
-    print(f"  timestep {env.options.timestep:g} s, line-search cap {cap:3d}: max |qpos| error vs C {max(row['vs_c']):.2e}, vs MJX at "
+    print(f"  timestep {env.options.timestep:g} s, line-search cap {cap:3d}: max |qpos| error "
+          f"vs C {max(row['vs_c']):.2e}, vs MJX at "
           f"MuJoCo's settings {max(row['vs_mjx_mujoco']):.2e} (per path: "
           f"{', '.join(f'{v:.1e}' for v in row['vs_mjx_mujoco'])}); collision flag agrees with "
           f"C in {100 * min(row['flag_agree']):.1f}-{100 * max(row['flag_agree']):.1f}% of steps",

@@ -39,11 +39,12 @@ def _cmd_list(args) -> int:
 
 
 def _cmd_keys(args) -> int:
-  from softdmp_jax.config import run_schema, schemas
+  from softdmp_jax.config import EXTENDS, run_schema, schemas
 
   kinds = [args.kind] if args.kind else sorted(schemas())
   for kind in kinds:
     sections = dict(schemas()[kind])
+    sections["experiment"] = {**sections["experiment"], "extends": EXTENDS}
     if kind != "qvi":
       sections["[run]"] = run_schema()  # printed as [[run]]
     for section, keys in sections.items():

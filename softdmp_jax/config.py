@@ -52,6 +52,11 @@ def _defaults(fn) -> dict[str, Any]:
           if p.default is not inspect.Parameter.empty}
 
 
+# [experiment] extends = "NAME": read when the file loads (`_read_extended`), so it is in no
+# resolved config (a run's config.json holds every value itself)
+EXTENDS = Key("str", None, None, "start from that config's values (resolved on load)")
+
+
 def _experiment(kind: str) -> dict[str, Key]:
   return {"kind": Key("str", kind, one_of(kind)),
           "name": Key("str", None, None, "results go to results/NAME/"),

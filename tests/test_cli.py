@@ -349,7 +349,7 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
     load_config("umaze", ["learning.conv_features=[8, 0]"])
   assert cli.main(["keys", "maze_learning"]) == 0
   out = capsys.readouterr().out
-  assert "conv_features" in out and "goal_reach" in out and "[[run]]" in out
+  assert "conv_features" in out and "goal_reach" in out and "[[run]]" in out and "extends" in out
 
 
 def test_each_agent_is_judged_on_its_own_last_quarter():

@@ -136,7 +136,7 @@ def _cmd_bench(args) -> int:
     print(f"softdmp: --timesteps must be positive seconds, got {args.timesteps}",
           file=sys.stderr)
     return 2
-  cfgs = None
+  plan = None
   if args.config:
     problem = _bench_config_problem(args)
     if problem:
@@ -163,7 +163,7 @@ def _cmd_bench(args) -> int:
     from softdmp_jax.envs.maze_env import MazeOptions
     from softdmp_jax.options import OptionError
 
-    period = cfgs[0]["env"]["control_period"] if cfgs else MazeOptions().control_period
+    period = plan.cfgs[0]["env"]["control_period"] if plan else MazeOptions().control_period
     try:
       for t in args.timesteps:
         MazeOptions(control_period=period, timestep=t)
@@ -173,11 +173,11 @@ def _cmd_bench(args) -> int:
   if args.target == "agents":
     from softdmp_jax.deep import bench as agent_bench
 
-    return agent_bench.main(args, cfgs)
+    return agent_bench.main(args, plan)
   if args.target == "env":
     from softdmp_jax.envs import bench as env_bench
 
-    return env_bench.main(args, cfgs[0] if cfgs else None)
+    return env_bench.main(args, plan.cfgs[0] if plan else None)
   from softdmp_jax import bench
 
   return bench.main(args)

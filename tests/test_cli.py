@@ -145,7 +145,7 @@ def test_a_config_extends_another():
   assert load_config("tmaze")["learning"]["alpha"] == load_config("umaze")["learning"]["alpha"]
 
 
-def test_extends_chains_and_errors(tmp_path):
+def test_extends_chains(tmp_path):
   (tmp_path / "a.toml").write_text('[experiment]\nextends = "tmaze_fast_grid"\nname = "mine"\n'
                                    '[learning]\nseeds = 2\n'
                                    '[[run]]\nmethod = "dqn"\n')
@@ -153,19 +153,19 @@ def test_extends_chains_and_errors(tmp_path):
   assert cfg["experiment"]["name"] == "mine" and cfg["env"]["maze"] == "tmaze"
   assert cfg["learning"]["seeds"] == 2 and cfg["learning"]["robots"] == 8
   assert [r["method"] for r in cfg["run"]] == ["dqn"]
-  (tmp_path / "b.toml").write_text('[experiment]\nextends = "c"\n')
-  (tmp_path / "c.toml").write_text('[experiment]\nextends = "b"\n')
-  with pytest.raises(ConfigError, match="makes a cycle"):
+
+
+@pytest.mark.parametrize("files, message", [
+    ({"b": 'extends = "c"', "c": 'extends = "b"'}, "makes a cycle"),
+    ({"b": 'extends = "no_such_base"'}, "no_such_base: no such sweep config"),
+    ({"b": "extends = 3"}, "extends must be a config's name"),
+    ({"b": 'extends = "umaze_fast_grid"\n[env]\nmaz = 1'}, "unknown key 'env.maz'"),
+])
+def test_extends_errors_give_one_message(tmp_path, files, message):
+  for name, text in files.items():
+    (tmp_path / f"{name}.toml").write_text(f"[experiment]\n{text}\n")
+  with pytest.raises(ConfigError, match=message):
     load_config(tmp_path / "b.toml")
-  (tmp_path / "d.toml").write_text('[experiment]\nextends = "no_such_base"\n')
-  with pytest.raises(ConfigError, match="no_such_base: no such sweep config"):
-    load_config(tmp_path / "d.toml")
-  (tmp_path / "e.toml").write_text('[experiment]\nextends = 3\n')
-  with pytest.raises(ConfigError, match="extends must be a config's name"):
-    load_config(tmp_path / "e.toml")
-  (tmp_path / "f.toml").write_text('[experiment]\nextends = "umaze_fast_grid"\n[env]\nmaz = 1\n')
-  with pytest.raises(ConfigError, match="unknown key 'env.maz'"):
-    load_config(tmp_path / "f.toml")
 
 
 def test_qvi_sweep_writes_results(tmp_path):
@@ -275,16 +275,18 @@ def test_bench_config_times_the_sweeps_own_program():
   takes the config's task."""
   from softdmp_jax.deep.bench import config_setup
   from softdmp_jax.envs.bench import config_task
+  from softdmp_jax.sweeps import prepare
 
   cfgs = [load_config(c, ["learning.seeds=1"]) for c in ("umaze_fast_grid", "tmaze_fast_grid")]
-  setup = config_setup(cfgs, steps=7, ls_iterations=5)
+  layouts = prepare(cfgs).tasks
+  setup = config_setup(cfgs, layouts, steps=7, ls_iterations=5)
   assert len(setup.keys) == 12 and setup.hp.epsilon.shape == (12,)  # 2 mazes x 6 runs x 1 seed
   assert setup.info["maze"] == "umaze_fast_grid+tmaze_fast_grid"
   assert setup.cfg.robots == 8 and setup.cfg.buffer_size == 80_000 and setup.cfg.hidden == 64
   assert setup.cfg.chunk_steps == setup.cfg.n_steps == 7 and setup.cfg.min_replay == 64
   o = setup.env.options
   assert (o.linear_velocity, o.control_period, o.ls_iterations, o.substeps) == (0.26, 0.4, 5, 20)
-  assert config_setup(cfgs[:1], 7, timestep=0.04).env.options.substeps == 10
+  assert config_setup(cfgs[:1], layouts[:1], 7, timestep=0.04).env.options.substeps == 10
   task = config_task(cfgs[0])
   assert task["linear_velocity"] == 0.26 and task["ls_iterations"] == 20
   assert "image_size" not in task and "obs_keys" not in task

@@ -90,21 +90,21 @@ def _physics(solver: str | None, ls_iterations: int | None, timestep: float | No
   return physics
 
 
-def config_setup(cfgs: list[dict], steps: int, conv: str | None = None,
+def config_setup(cfgs: list[dict], layouts: list, steps: int, conv: str | None = None,
                  ls_iterations: int | None = None, solver: str | None = None,
                  timestep: float | None = None) -> Setup:
-  """The program of sweep configs run as one batch (`softdmp sweep A B`): their env, agents,
+  """The program of sweep configs run as one batch (`softdmp sweep A B`; `layouts`: the mazes
+  `sweeps.prepare` loaded for them): their env, agents,
   network, buffers and robots per agent, so that the step timed is the grid's own. Only the
   chunk is `steps` long and the modules learn from 64 transitions on (not min_replay), so
   that every timed update is live; conv, ls_iterations and a solver preset, if given,
   replace the config's."""
   from softdmp_jax.config import deep_config
   from softdmp_jax.deep.sweep import build_grid
-  from softdmp_jax.sweeps import load_task
 
   physics = _physics(solver, ls_iterations, timestep)
   cfgs = [{**c, "env": {**c["env"], **physics}} for c in cfgs]
-  grid = build_grid(cfgs, [load_task(c) for c in cfgs], log=lambda *a: None)
+  grid = build_grid(cfgs, layouts, log=lambda *a: None)
   learning = cfgs[0]["learning"]
   cfg = dataclasses.replace(deep_config(learning), n_steps=steps, chunk_steps=steps,
                             min_replay=min(64, learning["buffer_size"]),
@@ -223,18 +223,20 @@ def _variant(row: dict) -> str:
           f"{row['timestep']:g} s), robots per agent {row['robots']}")
 
 
-def main(args, cfgs: list[dict] | None = None) -> int:
-  """cfgs: sweep configs (`--config`): time their grid's own program instead of the
-  benchmark's."""
+def main(args, plan=None) -> int:
+  """plan: checked sweep configs (`--config`, `sweeps.prepare`): time their grid's own
+  program instead of the benchmark's."""
   started = dt.datetime.now(dt.timezone.utc)
   info = results.device_info()
   quick = args.quick
   steps = args.steps or (50 if quick else 500)
-  if cfgs:
+  if plan:
+    cfgs = plan.cfgs
     variants = [(c, sol, ls, ts, None) for c in (args.conv or [None])
                 for sol in (args.solver or [None]) for ls in args.ls_iterations
                 for ts in args.timesteps or [None]]
-    make = lambda conv, sol, ls, ts, _: config_setup(cfgs, steps, conv, ls, sol, ts)
+    make = lambda conv, sol, ls, ts, _: config_setup(cfgs, plan.tasks, steps, conv, ls,
+                                                      sol, ts)
     print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: the "
           f"program of {' + '.join(c['experiment']['name'] for c in cfgs)}, {steps} steps")
   else:

@@ -111,7 +111,8 @@ def _cmd_merge(args) -> int:
   from softdmp_jax.merge import merge, parse_seed_range
 
   try:
-    merge(args.folder, args.out, seeds=args.seeds and parse_seed_range(args.seeds))
+    merge(args.folder, args.out, seeds=args.seeds and parse_seed_range(args.seeds),
+          runs=args.run)
   except (FileNotFoundError, ValueError, LayoutError) as err:  # MergeError, bad JSON: ValueError
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -258,13 +259,15 @@ def build_parser() -> argparse.ArgumentParser:
                   help="moving-average window of the learning curves (default: the sweep's)")
   sp.set_defaults(fn=_cmd_redraw)
 
-  sp = sub.add_parser("merge", help="one results folder from finished maze sweeps: one "
-                      "config's consecutive seed ranges (learning.first_seed), or other "
-                      "configurations ([[run]]) of one program over the same seeds")
+  sp = sub.add_parser("merge", help="one results folder from finished maze sweeps: each "
+                      "configuration's consecutive seed ranges (learning.first_seed), then "
+                      "the configurations ([[run]]) of one program side by side")
   sp.add_argument("folder", nargs="+", help="results folders (results/umaze results5/umaze)")
   sp.add_argument("--out", required=True, help="the merged folder (new or empty)")
   sp.add_argument("--seeds", default=None, metavar="LO..HI",
-                  help="only these seeds of each folder (0..4: the first five)")
+                  help="only these seeds of each configuration (0..4: the first five)")
+  sp.add_argument("--run", action="append", default=None, metavar="LABEL",
+                  help="only this configuration (a [[run]] label; repeat for more, in order)")
   sp.set_defaults(fn=_cmd_merge)
 
   sp = sub.add_parser("render", help="draw a robot maze: map, camera frame, lidar scan")

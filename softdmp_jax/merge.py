@@ -1,19 +1,23 @@
 """Merge finished maze sweeps into one results folder (`softdmp merge`).
 
-Two kinds of merge, told apart by the runs:
-- seeds: a grid of 5 seeds, and a later run of the same config with `learning.first_seed=5`,
-  are the seeds 0..9 of one 10-seed grid: seed j's key is fold_in(key(seed), j) whatever the
-  run's size (random.sweep_seed_keys). The runs must differ in nothing but their seed range
-  (and checkpoint cadence, which changes no result), and the ranges must tile without a gap
-  or an overlap.
-- configurations: sweeps of other [[run]] entries over the same seeds and the same program
-  (env and learning alike) are one sweep of all their configurations: seed j of each has
-  the same key (its initial networks and exploration draws), whatever else its batch held,
-  so the report's comparisons, paired by seed, hold across them (DQN run today, SQL
-  yesterday). Bit for bit an agent may differ with its batch's size (XLA's reductions), as
-  two runs of one sweep on other hardware do.
+Two merges, in turn; each configuration is a [[run]] entry, known by its label:
+- seeds: each configuration's agents, from whichever folders hold it, become one seed range.
+  A grid of 5 seeds and a later run of it with `learning.first_seed=5` are the seeds 0..9
+  of one 10-seed grid: seed j's key is fold_in(key(seed), j) whatever the run's size
+  (random.sweep_seed_keys). Its parts must differ in nothing but their seed range, their
+  checkpoint cadence and the experiment's name (which change no result), and the ranges must
+  tile without a gap or an overlap. The folders' [[run]] lists may differ: SQL 30 run beside
+  SQL 3 for seeds 0-2 and alone for seeds 3-9 is one ten-seed SQL 30.
+- configurations: then the configurations, over one seed range and the same program (env
+  and learning alike), are one sweep of them all: seed j of each has the same key (its
+  initial networks and exploration draws), whatever else its batch held, so the report's
+  comparisons, paired by seed, hold across them (DQN run today, SQL yesterday). Bit for bit
+  an agent may differ with its batch's size (XLA's reductions), as two runs of one sweep on
+  other hardware do. `runs` keeps only some configurations (those at ten seeds where others
+  have three), `seeds` only some seeds.
 Every run must have finished. The agents are laid out as one sweep would (configuration
-after configuration, seeds in order within one) and the report is drawn.
+after configuration, in the order the folders first name them, seeds in order within one)
+and the report is drawn.
 """
 from __future__ import annotations
 
@@ -103,9 +107,9 @@ def _first_episodes(part: tuple, cap: int) -> tuple:
   return first, n, folder, cfg, manifest, agents
 
 
-def _parts(folders, seeds: tuple[int, int] | None = None) -> list[tuple]:
-  """(first seed, seeds, folder, config, manifest, agents) of each finished folder, only the
-  seeds lo..hi-1 of each if `seeds` is (lo, hi)."""
+def _parts(folders) -> list[tuple]:
+  """(first seed, seeds, folder, config, manifest, agents) of each finished folder, each
+  keeping as many episodes per agent as the one that records fewest."""
   if len(folders) < 2:
     raise MergeError("merge needs at least two results folders")
   parts = []
@@ -124,8 +128,6 @@ def _parts(folders, seeds: tuple[int, int] | None = None) -> list[tuple]:
     if "labels" not in p[5] or wrong:
       raise MergeError(f"{p[2]}/agents.npz does not hold {len(p[3]['run'])} configurations x "
                        f"{p[1]} seeds ({', '.join(wrong) or 'no labels'})")
-  if seeds is not None:
-    parts = [_only_seeds(p, *seeds) for p in parts]
   cap = min(p[3]["learning"]["max_episodes"] for p in parts)
   parts = [_first_episodes(p, cap) for p in parts]
   base = parts[0]
@@ -140,33 +142,41 @@ def _parts(folders, seeds: tuple[int, int] | None = None) -> list[tuple]:
   return parts
 
 
-def _seed_merge(parts) -> tuple[dict, dict, str]:
+def _configurations(part: tuple) -> list[tuple]:
+  """The part as one part per configuration ([[run]] entry), each holding its agents."""
+  first, n, folder, cfg, manifest, agents = part
+  runs = cfg["run"]
+  return [(first, n, folder, {**cfg, "run": [run]}, manifest,
+           {k: v.reshape(len(runs), n, *v.shape[1:])[i] for k, v in agents.items()})
+          for i, run in enumerate(runs)]
+
+
+def _one_configuration(cfg: dict) -> dict:
+  """What the seed ranges of one configuration must share: its [[run]] entry and the program,
+  not the seed range, the checkpoints or the experiment's name and description."""
+  return {k: v for k, v in _program(cfg).items() if k != "experiment"}
+
+
+def _seed_merge(label: str, parts) -> tuple:
+  """One configuration's parts (one [[run]] entry each) as one part of all their seeds."""
   parts = sorted(parts, key=lambda p: p[0])
   base = parts[0]
   for p in parts[1:]:
-    why = first_difference(_program(base[3]), _program(p[3]))
+    why = first_difference(_one_configuration(base[3]), _one_configuration(p[3]))
     if why:
-      raise MergeError(f"{base[2]} and {p[2]} are not one config: {why}")
+      raise MergeError(f"{label!r} in {base[2]} and {p[2]} is not one configuration: {why}")
   for a, b in zip(parts, parts[1:]):
     if b[0] != a[0] + a[1]:
       kind = "overlap" if b[0] < a[0] + a[1] else "leave a gap"
       raise MergeError(f"the seed ranges {a[0]}..{a[0] + a[1] - 1} ({a[2]}) and "
-                       f"{b[0]}..{b[0] + b[1] - 1} ({b[2]}) {kind}; merge needs consecutive "
-                       "ranges (learning.first_seed)")
-  n_runs = len(base[3]["run"])
-
-  def by_run(x: np.ndarray, seeds: int) -> np.ndarray:
-    return x.reshape(n_runs, seeds, *x.shape[1:])
-
-  merged = {}
-  for k in base[5]:
-    m = np.concatenate([by_run(p[5][k], p[1]) for p in parts], axis=1)
-    merged[k] = m.reshape(-1, *m.shape[2:])
+                       f"{b[0]}..{b[0] + b[1] - 1} ({b[2]}) of {label!r} {kind}; merge needs "
+                       "consecutive ranges (learning.first_seed)")
   seeds = sum(p[1] for p in parts)
   cfg = {**base[3], "learning": {**base[3]["learning"], "seeds": seeds,
                                  "first_seed": base[0]}}
-  return cfg, merged, (f"merged seeds {base[0]}..{base[0] + seeds - 1} of "
-                       f"{cfg['experiment']['name']} from {len(parts)} runs")
+  agents = {k: np.concatenate([p[5][k] for p in parts]) for k in base[5]}
+  folder = " + ".join(str(p[2]) for p in parts)
+  return base[0], seeds, folder, cfg, base[4], agents
 
 
 def _without_runs(cfg: dict) -> dict:
@@ -178,45 +188,56 @@ def _without_runs(cfg: dict) -> dict:
   return {k: v for k, v in program.items() if k not in ("run", "experiment")}
 
 
-def _config_merge(parts) -> tuple[dict, dict, str]:
-  base = parts[0]
-  for p in parts[1:]:
-    why = first_difference(_without_runs(base[3]), _without_runs(p[3]))
+def _config_merge(groups) -> tuple[dict, dict]:
+  """The configurations (one part each, all seeds) as one sweep of them all."""
+  base = groups[0]
+  for g in groups[1:]:
+    why = first_difference(_without_runs(base[3]), _without_runs(g[3]))
     if why:
-      raise MergeError(f"{base[2]} and {p[2]} run other configurations of different programs "
+      raise MergeError(f"{base[2]} and {g[2]} run other configurations of different programs "
                        f"or seeds: {why}")
-  labels = [r["label"] for p in parts for r in p[3]["run"]]
-  twice = sorted({x for x in labels if labels.count(x) > 1})
-  if twice:
-    raise MergeError(f"the configuration {twice[0]!r} is in more than one folder; merge "
-                     "either one config's seed ranges or distinct configurations")
-  merged = {k: np.concatenate([p[5][k] for p in parts]) for k in base[5]}
-  cfg = {**base[3], "run": [r for p in parts for r in p[3]["run"]]}
-  return cfg, merged, (f"merged {len(labels)} configurations x {base[1]} seeds from "
-                       f"{len(parts)} runs")
+  merged = {k: np.concatenate([g[5][k] for g in groups]) for k in base[5]}
+  return {**base[3], "run": [g[3]["run"][0] for g in groups]}, merged
 
 
 def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
-          log=print) -> pathlib.Path:
-  """Merge finished maze sweeps into out_dir: the seed ranges of one config, or distinct
-  configurations over the same seeds (the module's docstring); with `seeds` (lo, hi), only
-  the seeds lo..hi-1 of each (configurations run at 10 seeds beside others at 5). Writes
-  config.json,
-  agents.npz and manifest.json naming the parts, then summary, claims and figures by
-  report.redraw. Raises MergeError naming the first reason it cannot."""
+          runs: list[str] | None = None, log=print) -> pathlib.Path:
+  """Merge finished maze sweeps into out_dir (the module's docstring): each configuration's
+  seed ranges, from whichever folders hold it, then the configurations side by side, which
+  must then share one seed range. With `runs` (labels), only those configurations, in that
+  order; with `seeds` (lo, hi), only the seeds lo..hi-1 of each (configurations run at 10
+  seeds beside others at 5). Writes config.json, agents.npz and manifest.json naming the
+  parts, then summary, claims and figures by report.redraw. Raises MergeError naming the
+  first reason it cannot."""
   t, started = time.perf_counter(), dt.datetime.now(dt.timezone.utc)
   out_dir = pathlib.Path(out_dir)
   if out_dir.exists() and any(out_dir.iterdir()):
     raise MergeError(f"{out_dir}: exists and is not empty; merge into a new folder")
-  parts = _parts(folders, seeds)
-  same_runs = all(p[3]["run"] == parts[0][3]["run"] for p in parts)
-  cfg, merged, what = (_seed_merge if same_runs else _config_merge)(parts)
+  parts = _parts(folders)
+  by_label: dict[str, list] = {}
+  for part in parts:
+    for one in _configurations(part):
+      by_label.setdefault(one[3]["run"][0]["label"], []).append(one)
+  if runs is not None:
+    unknown = [x for x in runs if x not in by_label]
+    if unknown:
+      raise MergeError(f"--run {unknown[0]!r}: no such configuration in these folders "
+                       f"(there are {', '.join(map(repr, by_label))})")
+    by_label = {x: by_label[x] for x in dict.fromkeys(runs)}
+  groups = [_seed_merge(label, ones) for label, ones in by_label.items()]
+  if seeds is not None:
+    groups = [_only_seeds(g, *seeds) for g in groups]
+  cfg, merged = _config_merge(groups)
+  n, lo = cfg["learning"]["seeds"], cfg["learning"]["first_seed"]
+  what = (f"merged {len(groups)} configurations x {n} seeds from {len(parts)} runs "
+          f"(seeds {lo}..{lo + n - 1})")
   out_dir.mkdir(parents=True, exist_ok=True)
   results.save_json(out_dir / "config.json", cfg)
   results.save_npz(out_dir / "agents.npz", **merged)
   # wall_time_s is the merge's own; each part's manifest keeps its run's
   extra = {"merged_from": [{"folder": str(p[2]), "first_seed": p[0], "seeds": p[1],
-                            "runs": [r["label"] for r in p[3]["run"]], "manifest": p[4]}
+                            "runs": [r["label"] for r in p[3]["run"] if r["label"] in by_label],
+                            "manifest": p[4]}
                            for p in parts],
            "timing": {"steps_done": cfg["learning"]["n_steps"],
                       "agents": len(merged["labels"])}}

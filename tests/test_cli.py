@@ -519,9 +519,9 @@ def test_merge_joins_configurations_over_one_seed_range(tmp_path, capsys):
   assert cli.main(["merge", str(a), str(b), "--out", str(tmp_path / "x")]) == 2
   assert "learning.gamma differs" in capsys.readouterr().err
   d = tmp_path / "d"
-  _run_slice(committed, d, slice(4, None))  # configuration 4 is in a as well
+  _run_slice(committed, d, slice(4, None))  # configuration 4 is in a as well, same seeds
   assert cli.main(["merge", str(a), str(d), "--out", str(tmp_path / "x")]) == 2
-  assert "is in more than one folder" in capsys.readouterr().err
+  assert "seed ranges 0..4" in capsys.readouterr().err
   # --seeds: seeds 1..3 of each, from a part that records more episodes (a larger
   # max_episodes keeps the same first episodes): the committed grid's seeds 1..3
   e = tmp_path / "e"
@@ -546,6 +546,41 @@ def test_merge_joins_configurations_over_one_seed_range(tmp_path, capsys):
   assert "holds seeds 0..4, not all of 3..7" in capsys.readouterr().err
   assert cli.main(["merge", str(a), str(e), "--seeds", "3-7", "--out", str(tmp_path / "x")]) == 2
   assert "as LO..HI" in capsys.readouterr().err
+
+
+def test_merge_joins_one_configurations_seeds_across_other_run_lists(tmp_path, capsys):
+  """A configuration run beside others for seeds 0-2 and alone, under another experiment
+  name, for seeds 3-4 is one five-seed configuration: `--run` picks it (and another) out of
+  the committed T-maze grid's slices and the merge gives back those configurations' agents
+  and per-seed rows exactly. Without --run the configurations' seed ranges differ, and an
+  unknown label is named; each is one message."""
+  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  full, a, b, ref = (tmp_path / n for n in ("full", "a", "b", "ref"))
+  _run_slice(committed, full, slice(0, 5))
+  _seed_slice(full, a, 0, 3)  # configurations 0-4, seeds 0-2
+  _run_slice(committed, tmp_path / "b5", slice(2, 4))
+  _seed_slice(tmp_path / "b5", b, 3, 2)  # configurations 2-3 alone, seeds 3-4
+  cfg = json.loads((b / "config.json").read_text())
+  cfg["experiment"]["name"] = "tmaze_seeds3to4"
+  (b / "config.json").write_text(json.dumps(cfg))
+  labels = [r["label"] for r in cfg["run"]]
+  out = tmp_path / "merged"
+  args = ["merge", str(a), str(b), "--run", labels[0], "--run", labels[1], "--out", str(out)]
+  assert cli.main(args) == 0
+  assert "merged 2 configurations x 5 seeds from 2 runs (seeds 0..4)" in capsys.readouterr().out
+  _run_slice(committed, ref, slice(2, 4))
+  with np.load(out / "agents.npz") as m, np.load(ref / "agents.npz") as r:
+    assert sorted(m.files) == sorted(r.files)
+    for k in r.files:
+      np.testing.assert_array_equal(m[k], r[k])
+  mine = list(csv.DictReader(open(out / "seeds.csv")))
+  assert len(mine) == 10 and {r["label"] for r in mine} == set(labels)
+  manifest = json.loads((out / "manifest.json").read_text())
+  assert [p["runs"] for p in manifest["merged_from"]] == [labels, labels]
+  assert cli.main(["merge", str(a), str(b), "--out", str(tmp_path / "x")]) == 2
+  assert "learning.seeds differs (3 against 5)" in capsys.readouterr().err
+  assert cli.main(["merge", str(a), str(b), "--run", "SQL 7", "--out", str(tmp_path / "x")]) == 2
+  assert "--run 'SQL 7': no such configuration" in capsys.readouterr().err
 
 
 def test_seed_ranges_and_method_selection(capsys):

@@ -73,6 +73,22 @@ def _check_layout(folder, saved: dict, like_stored: dict) -> None:
                           "to start over")
 
 
+# [learning] keys a chunk does not depend on: a run's length (so that a larger n_steps
+# extends a kept checkpoint) and when it checkpoints
+NOT_IN_STATE = ("n_steps", "checkpoint_every", "keep_checkpoint")
+
+
+def resumable(cfg: dict) -> dict:
+  """What a checkpoint's config must share with the run resuming it: all but NOT_IN_STATE
+  (a joint run's {"joint": [cfg, ...]} each)."""
+  if "joint" in cfg:
+    return {"joint": [resumable(c) for c in cfg["joint"]]}
+  if not isinstance(cfg.get("learning"), dict):
+    return cfg
+  return {**cfg, "learning": {k: v for k, v in cfg["learning"].items()
+                              if k not in NOT_IN_STATE}}
+
+
 class SweepCheckpoints:
   """Checkpoints of one sweep in `folder` (results/NAME/checkpoint/)."""
 
@@ -109,6 +125,16 @@ class SweepCheckpoints:
       return max(steps) if steps else None
     return self.manager.latest_step()
 
+  def check_within(self, learning: dict) -> None:
+    """Raise CheckpointError if the newest checkpoint is past the end of a run of
+    `learning` (a kept checkpoint resumed with a smaller n_steps)."""
+    saved, steps = self.latest(), learning["chunk_steps"]
+    if saved is not None and saved * steps > learning["n_steps"]:
+      raise CheckpointError(
+          f"{self.folder}: the checkpoint is after chunk {saved} ({saved * steps} steps), "
+          f"past this run's {learning['n_steps']}; resume with learning.n_steps of at least "
+          f"{saved * steps}, or rerun without --resume")
+
   def save(self, chunks_done: int, state) -> None:
     cfg_path = self.folder / "config.json"
     if not cfg_path.is_file():
@@ -129,7 +155,7 @@ class SweepCheckpoints:
     if step is None:
       raise CheckpointError(f"{self.folder}: no checkpoint to resume from")
     saved = json.loads((self.folder / "config.json").read_text())
-    why = first_difference(saved, self.cfg)
+    why = first_difference(resumable(saved), resumable(self.cfg))
     if why:
       raise CheckpointError(f"{self.folder}: saved with another config ({why}); rerun "
                             "without --resume to start over")

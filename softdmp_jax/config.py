@@ -132,6 +132,8 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
           "learning": {
               **_sweep_keys(seeds=5, smooth=10),
               "checkpoint_every": Key("int", 10, nonneg, "chunks between checkpoints (0: none)"),
+              "keep_checkpoint": Key("bool", False, None, "keep the finished run's last "
+                                     "checkpoint: --resume with a larger n_steps extends it"),
               **_from_fields(DeepConfig),
               # per-agent hyperparameters (traced leaves; a [[run]] may override some)
               "alpha": Key("float", deep["alpha"], positive, "learning rate of SQL/DQN and Q+"),
@@ -460,7 +462,7 @@ def joint_problem(cfgs: list[dict]) -> str | None:
   (alpha, gamma, epsilon, seeds, seed, smooth), and name different results folders."""
   from softdmp_jax.deep.agent import DeepConfig
 
-  program = [f.name for f in settable(DeepConfig)] + ["checkpoint_every"]
+  program = [f.name for f in settable(DeepConfig)] + ["checkpoint_every", "keep_checkpoint"]
   first = cfgs[0]
   names = [c["experiment"]["name"] for c in cfgs]
   if len(set(names)) < len(names):

@@ -38,7 +38,8 @@ RECORD_FIELDS = tuple(k for k in EPISODE_FIELDS if k != "count")
 # [learning] keys that name a run's seed range, its checkpoints or how many of its episodes
 # it records, not what it computes (the record keeps the first max_episodes episodes: a
 # merge keeps the fewest any part kept, as a run with that cap would have)
-SEED_RANGE_KEYS = ("seeds", "first_seed", "checkpoint_every", "max_episodes")
+SEED_RANGE_KEYS = ("seeds", "first_seed", "checkpoint_every", "keep_checkpoint",
+                   "max_episodes")
 
 
 class MergeError(ValueError):

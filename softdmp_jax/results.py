@@ -188,15 +188,18 @@ class ResultsFolder:
   def save_partial_manifest(self, extra: dict) -> None:
     save_json(self.path / "manifest.partial.json", extra)
 
-  def finish(self, started: dt.datetime, wall_s: float, extra: dict | None) -> None:
-    """The run is complete: its manifest, and no checkpoints, shards or partial files."""
-    self.clear_work()
+  def finish(self, started: dt.datetime, wall_s: float, extra: dict | None,
+             keep_checkpoint: bool = False) -> None:
+    """The run is complete: its manifest, and no checkpoints (unless kept, to extend the run
+    later), shards or partial files."""
+    self.clear_work(keep_checkpoint)
     for name in ("agents.partial.npz", "manifest.partial.json"):
       (self.path / name).unlink(missing_ok=True)
     save_json(self.path / "manifest.json", manifest(started, wall_s, extra))
 
-  def clear_work(self) -> None:
-    """Remove the checkpoints and shards (and the folder, if nothing else is left in it)."""
-    shutil.rmtree(self.checkpoints, ignore_errors=True)
+  def clear_work(self, keep_checkpoint: bool = False) -> None:
+    """Remove the checkpoints (unless kept) and shards."""
+    if not keep_checkpoint:
+      shutil.rmtree(self.checkpoints, ignore_errors=True)
     shutil.rmtree(self.path / "shards", ignore_errors=True)
 

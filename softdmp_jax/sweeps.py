@@ -107,6 +107,10 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
   if plan.kind != "maze_learning" and jax.process_index() != 0:
     log(f"process {jax.process_index()}: {plan.kind} sweeps run whole on process 0")
     return paths
+  if resume and plan.kind == "maze_learning":  # before begin() rewrites the folders
+    from softdmp_jax.checkpoint import SweepCheckpoints
+
+    SweepCheckpoints(plan.work.checkpoints, {}).check_within(plan.cfgs[0]["learning"])
   started, t0 = dt.datetime.now(dt.timezone.utc), time.perf_counter()
   for f, c in zip(plan.folders, plan.cfgs):
     f.begin(c)
@@ -125,13 +129,15 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
   if extras is None:  # another process of a multi-process run: process 0 finishes it
     return paths
   wall = time.perf_counter() - t0
+  keep = plan.kind == "maze_learning" and plan.cfgs[0]["learning"]["keep_checkpoint"]
   for f, extra in zip(plan.folders, extras):
-    f.finish(started, wall, extra)
+    f.finish(started, wall, extra, keep_checkpoint=keep and f is plan.work)
   if plan.work not in plan.folders:  # a joint run's shared checkpoints and shards
-    plan.work.clear_work()
-    (plan.work / "config.json").unlink(missing_ok=True)
-    if plan.work.path.is_dir() and not any(plan.work.path.iterdir()):
-      plan.work.path.rmdir()
+    plan.work.clear_work(keep)
+    if not keep:
+      (plan.work / "config.json").unlink(missing_ok=True)
+      if plan.work.path.is_dir() and not any(plan.work.path.iterdir()):
+        plan.work.path.rmdir()
   return paths
 
 

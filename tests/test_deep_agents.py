@@ -301,6 +301,32 @@ def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
   assert cli.main(["sweep", "smoke_maze", "--out", str(tmp_path), "--resume"]) == 0
 
 
+def test_a_kept_checkpoint_extends_a_finished_run(tmp_path, smoke, capsys):
+  """A finished 400-step sweep that kept its last checkpoint, resumed with the config's 600
+  steps, ends with exactly the episodes and buffer counts of the 600-step run (the `smoke`
+  fixture). Resumed with fewer steps than its checkpoint holds, it is refused by name, and
+  the finished folder is left as it was."""
+  base = ["sweep", "smoke_maze", "--out", str(tmp_path), "--no-progress"]
+  out = tmp_path / "smoke_maze"
+  assert cli.main(base + ["--set", "learning.n_steps=400",
+                          "--set", "learning.keep_checkpoint=true"]) == 0
+  assert (out / "manifest.json").is_file() and (out / "checkpoint" / "2").is_dir()
+  capsys.readouterr()
+  assert cli.main(base + ["--resume", "--set", "learning.n_steps=200"]) == 2
+  assert "after chunk 2 (400 steps), past this run's 200" in capsys.readouterr().err
+  assert json.loads((out / "config.json").read_text())["learning"]["n_steps"] == 400
+  assert (out / "manifest.json").is_file()
+  assert cli.main(base + ["--resume"]) == 0
+  manifest = json.loads((out / "manifest.json").read_text())
+  assert manifest["timing"]["resumed_from_chunk"] == 2
+  assert manifest["timing"]["steps_done"] == 600
+  assert not (out / "checkpoint").exists()  # this run did not keep it
+  extended, full = np.load(out / "agents.npz"), np.load(smoke / "agents.npz")
+  for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
+    np.testing.assert_array_equal(extended[k], full[k], err_msg=k)
+  np.testing.assert_allclose(extended["loss"], full["loss"], rtol=2e-3, atol=1e-7)
+
+
 def test_smoke_sweep_on_4_devices_equals_1_device(tmp_path, smoke):
   """The grid laid over 4 forced CPU devices (14 agents padded to 16) gives every agent the
   episodes it has on the device count of this process (1 or the cores)."""

@@ -28,7 +28,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from softdmp_jax import distributed, results
-from softdmp_jax.checkpoint import SweepCheckpoints
+from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
 from softdmp_jax.config import deep_config, maze_options
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import (DeepHParams, hparams_for, make_train,
@@ -157,6 +157,11 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   robots = f" ({dcfg.robots} robots each)" if dcfg.robots > 1 else ""
   log(f"  {n} agents{robots} in one program, {learning['n_steps']} control steps each, "
       f"{n_dev} device(s)")
+  every, keep = learning["checkpoint_every"], learning.get("keep_checkpoint", False)
+  ckpt = SweepCheckpoints(folder.checkpoints, grid.identity)
+  if resume:  # before anything compiles (a process's own share's checkpoint)
+    ckpt.check_within(learning)
+  saved = ckpt.latest() if resume else None
   # the chunk updates the grid's state in place: a maze grid's replay is about 11 GB
   init, chunk = sharded(trainer.init), sharded(trainer.chunk, donate=(0,))
   t = time.perf_counter()
@@ -171,10 +176,8 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   init_s = time.perf_counter() - t
   mem = rb.nbytes(state.replay) / len(hp.epsilon)
   log(f"  compiled in {compile_s:.1f} s; replay {mem / 1e6:.1f} MB per agent")
-  every = learning["checkpoint_every"]
-  ckpt = SweepCheckpoints(folder.checkpoints, grid.identity)
   start = 0
-  if resume and ckpt.latest() is not None:
+  if saved is not None:
     start, state = ckpt.restore(state)
     log(f"  resumed from the checkpoint after chunk {start}/{dcfg.num_chunks}")
   elif resume:
@@ -221,6 +224,10 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
     if interrupted and every and chunks_done > (ckpt.latest() or 0):
       save(chunks_done, state)
       log(f"  saved a checkpoint after chunk {chunks_done} to resume from")
+    if keep and not interrupted and chunks_done > (ckpt.latest() or 0):
+      save(chunks_done, state)
+      log(f"  kept a checkpoint after chunk {chunks_done}: --resume with a larger "
+          "learning.n_steps extends the run")
   finally:
     ckpt.close()
   steps_run = len(chunk_s) * dcfg.chunk_steps  # by this process, after any resume
@@ -263,8 +270,12 @@ def run_maze_learning(cfgs, layouts, folders: list[ResultsFolder], work: Results
   batch of agents and write each config's report to its folder; `work` holds the shared
   checkpoints and shards (the folder itself for one config). Returns (one manifest extra
   per config, or None on processes other than 0; whether the run was interrupted)."""
-  grid = build_grid(cfgs, layouts, log)
   procs, me = jax.process_count(), jax.process_index()
+  if procs > 1 and cfgs[0]["learning"]["keep_checkpoint"]:
+    raise CheckpointError("learning.keep_checkpoint keeps the checkpoint of a one-process run; "
+                          f"this run has {procs} processes, whose shards are merged and "
+                          "removed: run it in one process, or without keep_checkpoint")
+  grid = build_grid(cfgs, layouts, log)
   if procs == 1:
     agents, timing, interrupted = _train(grid, slice(None), work, progress=progress, log=log,
                                          resume=resume)

@@ -229,6 +229,8 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
   if seeds is not None:
     groups = [_only_seeds(g, *seeds) for g in groups]
   cfg, merged = _config_merge(groups)
+  # named as a sweep's folder is (results/NAME/), the figures' titles with it
+  cfg = {**cfg, "experiment": {**cfg["experiment"], "name": out_dir.name}}
   n, lo = cfg["learning"]["seeds"], cfg["learning"]["first_seed"]
   what = (f"merged {len(groups)} configurations x {n} seeds from {len(parts)} runs "
           f"(seeds {lo}..{lo + n - 1})")

@@ -158,6 +158,33 @@ def learning_curves(curves: dict[str, dict[str, np.ndarray]], window: int, title
   return fig
 
 
+def success_curves(panels: dict[str, list[np.ndarray]], finals: dict[str, list[float]],
+                   window: int, threshold: float, title: str, first_seed: int = 0):
+  """Each seed's goal rate over its own episodes (a moving average of reached / not), one
+  panel per configuration, with the success criterion as a line: where a mean hides seeds
+  that never find the goal, or ones still rising at the end.
+
+  panels: {label: [each seed's success per episode, its recorded episodes only]};
+  finals: {label: each seed's success over its own last quarter} (the legend).
+  """
+  fig, axes = plt.subplots(1, len(panels), figsize=(4.4 * len(panels), 3.4), squeeze=False)
+  for ax, (label, seeds) in zip(axes[0], panels.items()):
+    for j, (s, final) in enumerate(zip(seeds, finals[label])):
+      if len(s):
+        ax.plot(np.arange(1, len(s) + 1), smooth(s, window), lw=0.9,
+                label=f"seed {first_seed + j}: {final:.2f}")
+    ax.axhline(threshold, color="k", ls="--", lw=0.8)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(label, fontsize=8)
+    ax.set_xlabel("episode (each seed's own)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=5.5, ncol=2, title="last quarter", title_fontsize=6)
+  axes[0, 0].set_ylabel(f"goal reached (moving average {window})")
+  fig.suptitle(title, fontsize=10)
+  fig.tight_layout()
+  return fig
+
+
 METHOD_NAMES = {"dqn": "DQN", "sql": "SQL", "dmp": "DMP", "softdmp_one": "softDMP-one",
                 "softdmp_sep": "softDMP-sep"}
 

@@ -99,7 +99,30 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
     results.save_figure(out_dir / "scatter.png", fig)
     plots.plt.close(fig)
     figures = ["learning_curves.png", "scatter.png"]
+    if "success" in agents:
+      fig = success_figure(cfg, per_run, best, f"{where}: {status}goal reached per seed "
+                           f"(dashed: the {MIN_SUCCESS:.0%} criterion)")
+      results.save_figure(out_dir / "success.png", fig)
+      plots.plt.close(fig)
+      figures.append("success.png")
   return best, ["seeds.csv", *figures] + (["claims.csv"] if verdicts else [])
+
+
+def success_figure(cfg, per_run, best, title: str):
+  """plots.success_curves of the best configuration per method: every seed's own episodes,
+  its last-quarter success in the legend (`own_last_quarter`, as seeds.csv has it)."""
+  cap, index = cfg["learning"]["max_episodes"], {r["label"]: i for i, r in enumerate(cfg["run"])}
+  panels, finals = {}, {}
+  for r in best:
+    d = per_run[index[r["label"]]]
+    label = plots.method_label(r)
+    panels[label] = [d["success"][j, :min(c, cap)].astype(float)
+                     for j, c in enumerate(d["count"])]
+    finals[label] = own_last_quarter(d["success"], d["count"], cap).tolist()
+  episodes = min((len(s) for p in panels.values() for s in p), default=0)
+  window = max(cfg["learning"]["smooth"], episodes // 20, 1)
+  return plots.success_curves(panels, finals, window, MIN_SUCCESS, title,
+                              cfg["learning"].get("first_seed", 0))
 
 
 def per_seed_rows(cfg, per_run) -> list[dict]:

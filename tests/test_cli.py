@@ -309,7 +309,25 @@ def test_redraw_rebuilds_a_committed_sweep_from_its_files(tmp_path, capsys):
     assert (d / "summary.csv").read_bytes() == (committed / "summary.csv").read_bytes()
     assert (d / "learning_curves.png").stat().st_size > 10_000
     assert (d / "scatter.png").stat().st_size > 10_000
+    assert (d / "success.png").stat().st_size > 10_000
   assert "from agents.partial.npz" in capsys.readouterr().out
+  # the success figure: a panel per best configuration, each seed's own last quarter in its
+  # legend as seeds.csv has it
+  from softdmp_jax import report
+  cfg = json.loads((done / "config.json").read_text())
+  with np.load(done / "agents.npz") as f:
+    agents = {k: f[k] for k in f.files}
+  per_run = report.split_runs(agents, cfg["learning"]["seeds"], range(len(cfg["run"])))
+  rows, _ = report.summarize(cfg, per_run)
+  best = report.best_per_method(rows)
+  fig = report.success_figure(cfg, per_run, best, "t")
+  seeds = {(r["label"], int(r["seed"])): float(r["success_own_last_quarter"])
+           for r in csv.DictReader(open(done / "seeds.csv"))}
+  assert len(fig.axes) == len(best)
+  for ax, r in zip(fig.axes, best):
+    texts = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert texts == [f"seed {j}: {seeds[(r['label'], j)]:.2f}" for j in range(cfg["learning"]["seeds"])]
+  report.plots.plt.close(fig)
   assert cli.main(["redraw", str(tmp_path)]) == 2
   assert "not the results folder of a maze sweep" in capsys.readouterr().err
   assert cli.main(["redraw", str(done), "--smooth", "0"]) == 2

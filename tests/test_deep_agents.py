@@ -215,7 +215,7 @@ def test_module_rewards_per_kind():
 
 def test_smoke_sweep_outputs(smoke):
   for f in ("config.json", "manifest.json", "summary.csv", "agents.npz", "learning_curves.png",
-            "scatter.png"):
+            "scatter.png", "success.png"):
     assert (smoke / f).is_file(), f
   rows = list(csv.DictReader(open(smoke / "summary.csv")))
   assert {r["method"] for r in rows} == {"dqn", "sql", "dmp", "softdmp_one", "softdmp_sep"}

@@ -232,16 +232,16 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
   # named as a sweep's folder is (results/NAME/), the figures' titles with it
   cfg = {**cfg, "experiment": {**cfg["experiment"], "name": out_dir.name}}
   n, lo = cfg["learning"]["seeds"], cfg["learning"]["first_seed"]
-  what = (f"merged {len(groups)} configurations x {n} seeds from {len(parts)} runs "
+  used = [(p, [r["label"] for r in p[3]["run"] if r["label"] in by_label]) for p in parts]
+  used = [(p, labels) for p, labels in used if labels]  # --run may leave a folder out
+  what = (f"merged {len(groups)} configurations x {n} seeds from {len(used)} runs "
           f"(seeds {lo}..{lo + n - 1})")
   out_dir.mkdir(parents=True, exist_ok=True)
   results.save_json(out_dir / "config.json", cfg)
   results.save_npz(out_dir / "agents.npz", **merged)
   # wall_time_s is the merge's own; each part's manifest keeps its run's
   extra = {"merged_from": [{"folder": str(p[2]), "first_seed": p[0], "seeds": p[1],
-                            "runs": [r["label"] for r in p[3]["run"] if r["label"] in by_label],
-                            "manifest": p[4]}
-                           for p in parts],
+                            "runs": labels, "manifest": p[4]} for p, labels in used],
            "timing": {"steps_done": cfg["learning"]["n_steps"],
                       "agents": len(merged["labels"])}}
   results.save_json(out_dir / "manifest.json",

@@ -96,7 +96,8 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
   """Stages two and three: train and report. Returns the results folders.
 
   resume: a sweep that already finished with the same config is not run again; a maze
-  sweep continues from its newest checkpoint (tabular sweeps take seconds and rerun).
+  sweep continues from its newest checkpoint (tabular sweeps take seconds and rerun), and
+  one that finished with `learning.keep_checkpoint` continues to a larger n_steps.
   Interrupted (Ctrl-C, SIGTERM), it writes what it has (partial files, see deep.sweep)
   and raises KeyboardInterrupt."""
   paths = [f.path for f in plan.folders]

@@ -71,7 +71,8 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
   results.save_csv(out_dir / "seeds.csv", per_seed_rows(cfg, per_run))
-  verdicts = claims(cfg, per_run, rows, layout.name)
+  verdicts = claims(cfg, per_run, rows, layout.name, stopped=(
+      f"interrupted at step {steps_done} of {learning['n_steps']}" if interrupted else None))
   if verdicts:
     results.save_csv(out_dir / "claims.csv", verdicts)
   best = best_per_method(rows)
@@ -433,7 +434,8 @@ def _verdict(outcomes: list[str], need: int | None = None) -> str:
   return "mixed" if better and worse else "inconclusive"
 
 
-def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
+def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
+           stopped: str | None = None) -> list[dict]:
   """A verdict for each of the paper's Fig 7 claims on one maze, from per-seed averages over
   learning, with every comparison it rests on (a 95% bootstrap interval of the difference,
   paired by seed, over the first `episodes` episodes, those every seed of both
@@ -444,7 +446,8 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
   is the paper's; (4) SQL at eta = 0 avoids collisions well (better than DQN, no worse than
   any other SQL eta). Each row says whether its evidence is `final` or `provisional` (fewer
   than MIN_SEEDS seeds, an agent with a module that never trained, or a best method below
-  MIN_SUCCESS success over the last quarter of its episodes)."""
+  MIN_SUCCESS success over the last quarter of its episodes, or a run that stopped before its
+  budget: `stopped` says where, "interrupted at step 32000 of 60000")."""
   cap = cfg["learning"]["max_episodes"]
   episodes_of, common_of, success_of = {}, {}, {}
   for i, run in enumerate(cfg["run"]):
@@ -483,6 +486,8 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str) -> list[dict]:
     notes = [f"{', '.join(absent)} not in this sweep"] if absent else []
     if not labels:  # nothing to compare: say what is missing, not "0 seeds"
       return "no data: " + "; ".join(notes or ["no configuration to compare"])
+    if stopped:  # its last quarter is not the trained agents' (exploration may not be over)
+      notes.append(stopped)
     seeds = min((by_label[x]["seeds"] for x in labels), default=0)
     if seeds < MIN_SEEDS:
       notes.append(f"{seeds} seeds (< {MIN_SEEDS})")

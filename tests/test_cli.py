@@ -657,7 +657,8 @@ def test_claims_name_the_methods_a_sweep_left_out():
 def test_claims_compare_two_configurations_over_the_episodes_both_have():
   """A configuration that finishes more episodes in its budget of steps is not judged on
   later ones: two configurations with the same per-episode record, one with twice the
-  episodes, tie on both metrics over the episodes both have."""
+  episodes, tie on both metrics over the episodes both have. A run stopped before its budget
+  gets provisional verdicts that say where it stopped."""
   from softdmp_jax import report
 
   seeds, cap = 10, 200
@@ -677,3 +678,11 @@ def test_claims_compare_two_configurations_over_the_episodes_both_have():
             if r["comparison"] in ("sql best vs dqn", "sql eta=0 vs dqn")]
   assert len(vs_dqn) == 3
   assert all(r["episodes"] == 100 and r["outcome"] == "tie" for r in vs_dqn)
+  # a run stopped before its budget is judged on agents that are not the trained ones
+  stopped = [r["evidence"] for r in report.claims(cfg, per_run, rows, "umaze",
+                                                  stopped="interrupted at step 5 of 10")
+             if r["comparison"] == "VERDICT" and r["outcome"] != "no data"]
+  assert stopped and all(e.startswith("provisional: ") and "interrupted at step 5 of 10" in e
+                         for e in stopped)
+  assert not any("interrupted" in r["evidence"] for r in report.claims(cfg, per_run, rows, "umaze")
+                 if r["comparison"] == "VERDICT")

@@ -125,15 +125,17 @@ class SweepCheckpoints:
       return max(steps) if steps else None
     return self.manager.latest_step()
 
-  def check_within(self, learning: dict) -> None:
-    """Raise CheckpointError if the newest checkpoint is past the end of a run of
-    `learning` (a kept checkpoint resumed with a smaller n_steps)."""
+  def check_within(self, learning: dict) -> int | None:
+    """The newest checkpoint's chunk (None if there is none), checked: CheckpointError if
+    it is past the end of a run of `learning` (a kept checkpoint resumed with a smaller
+    n_steps)."""
     saved, steps = self.latest(), learning["chunk_steps"]
     if saved is not None and saved * steps > learning["n_steps"]:
       raise CheckpointError(
           f"{self.folder}: the checkpoint is after chunk {saved} ({saved * steps} steps), "
           f"past this run's {learning['n_steps']}; resume with learning.n_steps of at least "
           f"{saved * steps}, or rerun without --resume")
+    return saved
 
   def save(self, chunks_done: int, state) -> None:
     cfg_path = self.folder / "config.json"

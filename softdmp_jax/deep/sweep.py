@@ -159,9 +159,8 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
       f"{n_dev} device(s)")
   every, keep = learning["checkpoint_every"], learning.get("keep_checkpoint", False)
   ckpt = SweepCheckpoints(folder.checkpoints, grid.identity)
-  if resume:  # before anything compiles (a process's own share's checkpoint)
-    ckpt.check_within(learning)
-  saved = ckpt.latest() if resume else None
+  # before anything compiles (a process's own share's checkpoint)
+  saved = ckpt.check_within(learning) if resume else None
   # the chunk updates the grid's state in place: a maze grid's replay is about 11 GB
   init, chunk = sharded(trainer.init), sharded(trainer.chunk, donate=(0,))
   t = time.perf_counter()

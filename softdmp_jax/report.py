@@ -71,14 +71,14 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
   results.save_csv(out_dir / "seeds.csv", per_seed_rows(cfg, per_run))
-  verdicts = claims(cfg, per_run, rows, layout.name, stopped=(
-      f"interrupted at step {steps_done} of {learning['n_steps']}" if interrupted else None))
+  stopped = f"at step {steps_done} of {learning['n_steps']}" if interrupted else ""
+  verdicts = claims(cfg, per_run, rows, layout.name,
+                    stopped=stopped and f"interrupted {stopped}")
   if verdicts:
     results.save_csv(out_dir / "claims.csv", verdicts)
   best = best_per_method(rows)
   name = cfg["experiment"]["name"]
-  status = (f"INTERRUPTED at step {steps_done} of {learning['n_steps']}; " if interrupted
-            else "")
+  status = f"INTERRUPTED {stopped}; " if stopped else ""
   # a shipped sweep is named after its maze; a user's may train another name on it
   where = name if name == layout.name else f"{name} ({layout.name})"
   robots = learning.get("robots", 1)  # older configs predate robots per agent

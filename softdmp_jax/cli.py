@@ -119,6 +119,21 @@ def _cmd_merge(args) -> int:
   return 0
 
 
+def _cmd_inspect(args) -> int:
+  from softdmp_jax.checkpoint import CheckpointError
+  from softdmp_jax.envs.layout import LayoutError
+
+  try:
+    from softdmp_jax.deep.inspect import inspect
+
+    for folder in args.folder:
+      inspect(folder)
+  except (FileNotFoundError, ValueError, LayoutError, CheckpointError) as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
+  return 0
+
+
 def _cmd_bench(args) -> int:
   for name in ("qvi_etas", "seeds", "etas", "steps", "walkers", "agents", "buffer_size",
                "grid_steps"):
@@ -269,6 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--run", action="append", default=None, metavar="LABEL",
                   help="only this configuration (a [[run]] label; repeat for more, in order)")
   sp.set_defaults(fn=_cmd_merge)
+
+  sp = sub.add_parser("inspect", help="a maze sweep's agents at the walls, from its kept "
+                      "checkpoint (learning.keep_checkpoint=true): walls.csv")
+  sp.add_argument("folder", nargs="+", help="results folder(s) holding a checkpoint/")
+  sp.set_defaults(fn=_cmd_inspect)
 
   sp = sub.add_parser("render", help="draw a robot maze: map, camera frame, lidar scan")
   sp.add_argument("maze", help="umaze, tmaze, three_room, or a layout file")

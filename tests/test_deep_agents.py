@@ -311,6 +311,7 @@ def test_a_kept_checkpoint_extends_a_finished_run(tmp_path, smoke, capsys):
   assert cli.main(base + ["--set", "learning.n_steps=400",
                           "--set", "learning.keep_checkpoint=true"]) == 0
   assert (out / "manifest.json").is_file() and (out / "checkpoint" / "2").is_dir()
+  _check_inspect(out, smoke, capsys)
   capsys.readouterr()
   assert cli.main(base + ["--resume", "--set", "learning.n_steps=200"]) == 2
   assert "after chunk 2 (400 steps), past this run's 200" in capsys.readouterr().err
@@ -325,6 +326,33 @@ def test_a_kept_checkpoint_extends_a_finished_run(tmp_path, smoke, capsys):
   for k in ("steps", "count", "length", "collisions", "ret", "success", "replay_added"):
     np.testing.assert_array_equal(extended[k], full[k], err_msg=k)
   np.testing.assert_allclose(extended["loss"], full["loss"], rtol=2e-3, atol=1e-7)
+
+
+def _check_inspect(out, no_checkpoint, capsys):
+  """`softdmp inspect` on a kept checkpoint: one row per agent, in the sweep's order, over
+  exactly the transitions its buffers hold (agents.npz counts them independently), the
+  hard-max weight's share only for MaxPain agents and the stuck share only where the
+  buffer order is robot order; a folder without a checkpoint is refused by name."""
+  assert cli.main(["inspect", str(out)]) == 0
+  rows = list(csv.DictReader(open(out / "walls.csv")))
+  g = np.load(out / "agents.npz")
+  cfg = json.loads((out / "config.json").read_text())
+  assert [r["label"] for r in rows] == list(g["labels"])
+  assert [int(r["seed"]) for r in rows] == [0, 1] * len(cfg["run"])
+  held = np.minimum(g["replay_added"], cfg["learning"]["buffer_size"])
+  for r, h in zip(rows, held):
+    sep = r["method"] == "softdmp_sep"
+    assert int(r["transitions"]) == (h.sum() if sep else h[0]), r["label"]
+    assert int(r["step"]) == 400 and 0 <= float(r["contact_frac"]) <= 1
+    assert (r["stuck_frac"] == "nan") == sep
+    if not sep:
+      assert 0 <= float(r["stuck_frac"]) <= float(r["contact_frac"])
+    assert (r["acts_plus_free"] == "") == (r["method"] in ("dqn", "sql"))
+    assert float(r["spread_free"]) >= 0
+    assert abs(sum(map(float, r["actions_free"].split())) - 1) < 0.02
+  capsys.readouterr()
+  assert cli.main(["inspect", str(no_checkpoint)]) == 2
+  assert "no checkpoint" in capsys.readouterr().err
 
 
 def test_smoke_sweep_on_4_devices_equals_1_device(tmp_path, smoke):

@@ -187,6 +187,37 @@ def test_collision_flag_iff_touching(env):
   assert checked > 200
 
 
+def test_a_robot_pressed_to_a_wall_escapes_only_by_turning_one_way(env, reset, step):
+  """The trap behind the greedy MaxPain agents' long contacts (docs/reproduction.md, session
+  25): every action drives forward, so a robot pressed against a wall stays in contact while
+  it drives straight or alternates hard left and right, and leaves it within 8 control
+  steps by holding one hard turn."""
+  straight, left, right = 2, 0, env.num_actions - 1
+  for heading in (3.14, 2.4):
+    s = reset(jax.random.PRNGKey(0))
+    s = s.replace(data=s.data.replace(qpos=s.data.qpos.at[2].set(heading)))
+    for _ in range(60):
+      if bool(s.info["collision"]):
+        break
+      s = step(s, straight)
+    for _ in range(3):  # pressed into it
+      s = step(s, straight)
+    assert bool(s.info["collision"])
+
+    def contacts(actions):
+      t, out = s, []
+      for a in actions:
+        t = step(t, a)
+        out.append(bool(t.info["collision"]))
+      return np.asarray(out)
+
+    assert contacts([straight] * 20).all(), heading
+    assert contacts([left, right] * 10).all(), heading
+    for turn in (left, right):
+      c = contacts([turn] * 20)
+      assert not c[8:].any(), (heading, turn, c)
+
+
 def _waypoint_action(env, qpos, target):
   """Greedy discrete steering toward a waypoint."""
   desired = np.arctan2(target[1] - qpos[1], target[0] - qpos[0])

@@ -41,17 +41,31 @@ def plotted_episodes(count: np.ndarray, cap: int) -> tuple[int, slice]:
   return common, slice(common - max(1, common // 4), common)
 
 
+def _own_mean(x: np.ndarray, start: np.ndarray, stop: np.ndarray) -> np.ndarray:
+  """Per agent i, the mean of x[i, start_i:stop_i]; NaN where that window is empty."""
+  x = np.asarray(x, np.float64)
+  idx = np.arange(x.shape[1])
+  window = (idx[None] >= start[:, None]) & (idx[None] < stop[:, None])
+  with np.errstate(invalid="ignore"):
+    return np.where(stop > start, (x * window).sum(1) / np.maximum(window.sum(1), 1), np.nan)
+
+
 def own_last_quarter(x: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
   """Per agent, the mean of x [agents, cap] over the last quarter (at least one episode) of
   its own recorded episodes, min(count, cap) of them: an agent that finished more episodes
   is judged on later ones than the configuration's common last quarter. NaN for an agent
   with no episode."""
-  x = np.asarray(x, np.float64)
   n = np.minimum(np.asarray(count), cap)
-  idx = np.arange(x.shape[1])
-  tail = (idx[None] >= (n - np.maximum(1, n // 4))[:, None]) & (idx[None] < n[:, None])
-  with np.errstate(invalid="ignore"):
-    return np.where(n > 0, (x * tail).sum(1) / np.maximum(tail.sum(1), 1), np.nan)
+  return _own_mean(x, np.maximum(n - np.maximum(1, n // 4), 0), n)
+
+
+def own_last_quarter_rise(x: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
+  """Per agent, whether its curve has flattened: the mean of x [agents, cap] over the second
+  half of the last quarter of its own recorded episodes minus the mean over the first half
+  (its last eighth against its seventh). NaN for an agent with fewer than 8 episodes."""
+  n = np.minimum(np.asarray(count), cap)
+  h = n // 4 // 2
+  return np.where(h > 0, _own_mean(x, n - h, n) - _own_mean(x, n - 2 * h, n - h), np.nan)
 
 
 def split_runs(agents: dict, seeds: int, runs) -> dict[int, dict]:
@@ -136,6 +150,7 @@ def per_seed_rows(cfg, per_run) -> list[dict]:
     d = per_run[i]
     own = {k: own_last_quarter(d[k], d["count"], cap)
            for k in ("success", "length", "collisions")}
+    rise = own_last_quarter_rise(d["success"], d["count"], cap)
     has_diag = "updates" in d  # files written before the diagnostics lack them
     untrained = untrained_modules(run["method"], d["updates"]) if has_diag else None
     for j in range(len(d["count"])):
@@ -145,6 +160,7 @@ def per_seed_rows(cfg, per_run) -> list[dict]:
              "success_own_last_quarter": float(own["success"][j]),
              "step_length_own_last_quarter": float(own["length"][j]),
              "collisions_own_last_quarter": float(own["collisions"][j]),
+             "success_rise_own_last_quarter": float(rise[j]),
              "reached_min_success": bool(own["success"][j] >= MIN_SUCCESS)}
       if has_diag:
         row.update({"updates_plus": int(d["updates"][j, 0]),
@@ -262,6 +278,8 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
   lo_c, hi_c = bootstrap_ci(seed_coll)
   untrained = untrained_modules(run["method"], d["updates"])
   own = own_last_quarter(d["success"], d["count"], d["success"].shape[1])
+  rise = own_last_quarter_rise(d["success"], d["count"], d["success"].shape[1])
+  lo_r, hi_r = bootstrap_ci(rise)
   return {
       "step_length_ci95": f"[{lo_l:.1f}, {hi_l:.1f}]",
       "collisions_ci95": f"[{lo_c:.1f}, {hi_c:.1f}]",
@@ -270,6 +288,13 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "success_own_last_quarter": float(np.nanmean(own)) if np.isfinite(own).any() else nan,
       "success_own_ci95": "[{:.2f}, {:.2f}]".format(*bootstrap_ci(own)),
       "seeds_at_min_success": int((own >= MIN_SUCCESS).sum()),
+      # a learning curve that has not flattened: success still rising within the last quarter.
+      # False only means no rise was detected; a slow rise can hide in the seeds' noise
+      # (docs/reproduction.md, session 28)
+      "success_rise_own_last_quarter": (float(np.nanmean(rise)) if np.isfinite(rise).any()
+                                        else nan),
+      "success_rise_ci95": f"[{lo_r:+.3f}, {hi_r:+.3f}]",
+      "success_still_rising": bool(lo_r > 0),
       "bumps_mean": float(bumps.mean()) if common else nan,
       "bumps_last_quarter": float(bumps[:, tail].mean()) if common else nan,
       "untrained_seeds": int(untrained.sum()),

@@ -396,6 +396,35 @@ def test_each_agent_is_judged_on_its_own_last_quarter():
   assert [r["episodes_recorded"] for r in rows] == [8, 3, 8]
 
 
+def test_a_curve_still_rising_in_its_last_quarter_is_flagged():
+  """own_last_quarter_rise: an agent's last eighth of its own episodes against its seventh;
+  summary.csv flags a configuration whose seeds' rise has an interval above 0."""
+  from softdmp_jax.report import diagnostics, own_last_quarter_rise
+
+  success = np.zeros((3, 16))
+  success[0, 14:16] = 1.0                # 16 recorded: episodes 12-13 against 14-15
+  success[1, :] = 1.0                    # flat
+  success[2, 4:7] = 1.0                  # 7 recorded: too few for two halves
+  count = np.array([16, 40, 7])
+  np.testing.assert_array_equal(own_last_quarter_rise(success, count, 16)[:2], [1.0, 0.0])
+  assert np.isnan(own_last_quarter_rise(success, count, 16)[2])
+
+  def summary_of(success):
+    n = len(success)
+    d = {"success": success, "count": np.full(n, 16), "bumps": np.zeros_like(success),
+         "replay_added": np.ones((n, 2)), "updates": np.ones((n, 2), int),
+         "value_sum": np.zeros((n, 2, 2)), "value_n": np.ones((n, 2))}
+    ones = np.ones_like(success)
+    return diagnostics({"method": "sql"}, d, ones, ones, 16, slice(12, 16))
+
+  rising = np.zeros((10, 16))
+  rising[:, 14:] = 1.0
+  rising[0, 12] = 1.0                    # seeds differ, all rising
+  assert summary_of(rising)["success_still_rising"] is True
+  assert summary_of(rising)["success_rise_own_last_quarter"] == pytest.approx(0.95)
+  assert summary_of(np.ones((10, 16)))["success_still_rising"] is False
+
+
 def test_claims_get_verdicts_with_their_evidence(tmp_path):
   """claims.csv: each of the paper's Fig 7 claims gets a verdict per maze from bootstrap
   intervals of per-seed differences, and says why the evidence is provisional."""

@@ -60,7 +60,7 @@ def own_last_quarter(x: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
 
 
 def own_last_quarter_rise(x: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
-  """Per agent, whether its curve has flattened: the mean of x [agents, cap] over the second
+  """Per agent, how much its curve still rises: the mean of x [agents, cap] over the second
   half of the last quarter of its own recorded episodes minus the mean over the first half
   (its last eighth against its seventh). NaN for an agent with fewer than 8 episodes."""
   n = np.minimum(np.asarray(count), cap)

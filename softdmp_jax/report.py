@@ -75,13 +75,34 @@ def split_runs(agents: dict, seeds: int, runs) -> dict[int, dict]:
           for j, i in enumerate(runs)}
 
 
-def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted) -> tuple[list, list]:
+def past_record_warning(cfg, per_run) -> str | None:
+  """A warning naming the configurations with agents that finished more episodes than the
+  record keeps (`learning.max_episodes`), or None. Their own last quarter and its rise
+  (seeds.csv, summary.csv) are those of the recorded episodes, the first max_episodes, so they
+  do not say where the agent ended."""
+  cap = cfg["learning"]["max_episodes"]
+  past = {run["label"]: int((per_run[i]["count"] > cap).sum()) for i, run in enumerate(cfg["run"])}
+  past = {k: n for k, n in past.items() if n}
+  if not past:
+    return None
+  most = max(int(per_run[i]["count"].max()) for i in range(len(cfg["run"])))
+  which, n = "; ".join(f"{k}: {n}" for k, n in past.items()), sum(past.values())
+  return (f"{n} agent{'s' * (n > 1)} finished more episodes than learning.max_episodes = "
+          f"{cap} records ({which}); their own last quarter is over their first {cap} "
+          f"episodes, not their last (up to {most} finished: raise learning.max_episodes)")
+
+
+def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted,
+                log=print) -> tuple[list, list]:
   """summary.csv, claims.csv (the paper's claims: `claims`) and the figures of one maze
-  sweep; returns (best rows, names of the files besides summary.csv)."""
+  sweep; returns (best rows, names of the files besides summary.csv). `log` gets a warning
+  where some agent finished more episodes than the record keeps (`past_record_warning`)."""
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   # files written before the diagnostics lack them: their summary keeps its old columns
   fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added",) if k in agents]
   per_run = split_runs({k: agents[k] for k in fields}, seeds, range(len(cfg["run"])))
+  if warning := past_record_warning(cfg, per_run):
+    log(f"  warning: {warning}")
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
   results.save_csv(out_dir / "seeds.csv", per_seed_rows(cfg, per_run))
@@ -205,7 +226,7 @@ def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
     agents = {k: f[k] for k in f.files}
   try:
     layout = load_layout(cfg["env"]["maze"])
-    _, figures = draw_report(cfg, layout, out_dir, agents, steps_done, interrupted)
+    _, figures = draw_report(cfg, layout, out_dir, agents, steps_done, interrupted, log)
   except KeyError as err:  # files of another version, or edited by hand
     raise ValueError(f"{out_dir}: config.json or {agents_path.name} lacks {err}") from None
   log(f"  redrew {out_dir}/ (summary.csv{', ' + ', '.join(figures) if figures else ''}) "
@@ -295,6 +316,9 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
                                         else nan),
       "success_rise_ci95": f"[{lo_r:+.3f}, {hi_r:+.3f}]",
       "success_still_rising": bool(lo_r > 0),
+      # agents that finished more episodes than the record keeps (learning.max_episodes): their
+      # "own last quarter" above is that of their first max_episodes episodes, not their last
+      "seeds_past_record": int((d["count"] > d["success"].shape[1]).sum()),
       "bumps_mean": float(bumps.mean()) if common else nan,
       "bumps_last_quarter": float(bumps[:, tail].mean()) if common else nan,
       "untrained_seeds": int(untrained.sum()),

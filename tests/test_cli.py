@@ -375,7 +375,7 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
 def test_each_agent_is_judged_on_its_own_last_quarter():
   """own_last_quarter averages the last quarter (at least one) of each agent's own recorded
   episodes, min(count, cap) of them; seeds.csv gives every agent's row, with its seed."""
-  from softdmp_jax.report import own_last_quarter, per_seed_rows
+  from softdmp_jax.report import own_last_quarter, past_record_warning, per_seed_rows
 
   success = np.array([[0, 0, 0, 0, 1, 1, 1, 1],    # 8 recorded: the last 2
                       [0, 0, 1, 1, 0, 0, 0, 0],    # 3 recorded: the last 1
@@ -394,6 +394,11 @@ def test_each_agent_is_judged_on_its_own_last_quarter():
   assert [r["reached_min_success"] for r in rows] == [True, True, False]
   assert [r["untrained_module"] for r in rows] == [False, False, True]
   assert [r["episodes_recorded"] for r in rows] == [8, 3, 8]
+  # the third agent's last quarter is over its first 8 of 20 episodes: said, not silent
+  warning = past_record_warning(cfg, per_run)
+  assert warning.startswith("1 agent finished more episodes than learning.max_episodes = 8")
+  assert "(SQL 0: 1)" in warning and "up to 20 finished" in warning
+  assert past_record_warning({**cfg, "learning": {"max_episodes": 20}}, per_run) is None
 
 
 def test_a_curve_still_rising_in_its_last_quarter_is_flagged():
@@ -409,9 +414,9 @@ def test_a_curve_still_rising_in_its_last_quarter_is_flagged():
   np.testing.assert_array_equal(own_last_quarter_rise(success, count, 16)[:2], [1.0, 0.0])
   assert np.isnan(own_last_quarter_rise(success, count, 16)[2])
 
-  def summary_of(success):
+  def summary_of(success, count=16):
     n = len(success)
-    d = {"success": success, "count": np.full(n, 16), "bumps": np.zeros_like(success),
+    d = {"success": success, "count": np.broadcast_to(count, n), "bumps": np.zeros_like(success),
          "replay_added": np.ones((n, 2)), "updates": np.ones((n, 2), int),
          "value_sum": np.zeros((n, 2, 2)), "value_n": np.ones((n, 2))}
     ones = np.ones_like(success)
@@ -423,6 +428,9 @@ def test_a_curve_still_rising_in_its_last_quarter_is_flagged():
   assert summary_of(rising)["success_still_rising"] is True
   assert summary_of(rising)["success_rise_own_last_quarter"] == pytest.approx(0.95)
   assert summary_of(np.ones((10, 16)))["success_still_rising"] is False
+  assert summary_of(rising)["seeds_past_record"] == 0
+  # counts 12..21 against a record of 16: five agents finished episodes it did not keep
+  assert summary_of(rising, np.arange(10) + 12)["seeds_past_record"] == 5
 
 
 def test_claims_get_verdicts_with_their_evidence(tmp_path):

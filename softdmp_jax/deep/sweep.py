@@ -315,7 +315,7 @@ def _report(cfg, layout, folder: ResultsFolder, agents, timing, interrupted, log
   agents_name = f"agents{folder.stem(interrupted)}.npz"
   results.save_npz(folder / agents_name, **agents)
   best, figures = draw_report(cfg, layout, folder.path, agents, timing["steps_done"],
-                              interrupted)
+                              interrupted, log)
   log(f"  wrote {folder.path}/ (summary.csv, {', '.join([agents_name, *figures])})")
   extra = {"agent_steps": timing["agents"] * timing["steps_done"], "timing": timing,
            "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},

@@ -495,16 +495,21 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
   is the paper's; (4) SQL at eta = 0 avoids collisions well (better than DQN, no worse than
   any other SQL eta). Each row says whether its evidence is `final` or `provisional` (fewer
   than MIN_SEEDS seeds, an agent with a module that never trained, or a best method below
-  MIN_SUCCESS success over the last quarter of its episodes, or a run that stopped before its
-  budget: `stopped` says where, "interrupted at step 32000 of 60000")."""
+  MIN_SUCCESS success over each agent's own last quarter of episodes, the mean that
+  summary.csv's success_own_last_quarter gives, or a run that stopped before its budget:
+  `stopped` says where, "interrupted at step 32000 of 60000")."""
   cap = cfg["learning"]["max_episodes"]
   episodes_of, common_of, success_of = {}, {}, {}
   for i, run in enumerate(cfg["run"]):
     d = per_run[i]
-    common, tail = plotted_episodes(d["count"], cap)
+    common, _ = plotted_episodes(d["count"], cap)
     episodes_of[run["label"]] = {field: d[field].astype(np.float64) for field in METRICS}
     common_of[run["label"]] = common
-    success_of[run["label"]] = float(d["success"][:, tail].mean()) if common else math.nan
+    # whether the agents learnt the task is read where each ended, its own last quarter (the
+    # 80% criterion's reading, summary.csv's success_own_last_quarter), not over the episodes
+    # every seed has: a seed that finishes few episodes would put that window early in the run
+    own = own_last_quarter(d["success"], d["count"], cap)
+    success_of[run["label"]] = float(np.nanmean(own)) if np.isfinite(own).any() else math.nan
 
   def per_seed(label, metric, n):
     x = episodes_of[label][metric]
@@ -547,7 +552,7 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
       notes.append(f"{untrained} agents with an untrained module")
     top = max((success_of[x] for x in labels if math.isfinite(success_of[x])), default=math.nan)
     if not top >= MIN_SUCCESS:
-      notes.append(f"best last-quarter success {top:.2f} (< {MIN_SUCCESS})")
+      notes.append(f"best own-last-quarter success {top:.2f} (< {MIN_SUCCESS})")
     return "final" if not notes else "provisional: " + "; ".join(notes)
 
   # (1) SQL and the softDMPs beat DQN and DMP

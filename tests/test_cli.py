@@ -723,3 +723,28 @@ def test_claims_compare_two_configurations_over_the_episodes_both_have():
                          for e in stopped)
   assert not any("interrupted" in r["evidence"] for r in report.claims(cfg, per_run, rows, "umaze")
                  if r["comparison"] == "VERDICT")
+
+
+def test_claims_judge_learning_by_each_agents_own_last_quarter():
+  """Whether a best method learnt the task (the 80% criterion behind `final`) is read over each
+  agent's own last quarter, summary.csv's success_own_last_quarter, not over the episodes every
+  seed has: one seed that finishes few episodes does not pull the window back to the start."""
+  from softdmp_jax import report
+
+  seeds, cap = 10, 200
+  learnt = np.repeat((np.arange(cap) >= 100)[None].astype(float), seeds, 0)  # found it at 100
+  count = np.full(seeds, cap)
+  count[3] = 40  # a slow seed: the episodes all ten have are 40, all before episode 100
+  d = {"length": np.full((seeds, cap), 50.0), "collisions": np.ones((seeds, cap)),
+       "ret": np.zeros((seeds, cap)), "success": learnt, "bumps": np.ones((seeds, cap)),
+       "count": count}
+  cfg = {"learning": {"max_episodes": cap, "seeds": seeds},
+         "run": [{"label": "SQL 0", "method": "sql", "eta": 0.0},
+                 {"label": "DQN", "method": "dqn", "eta": float("inf")}]}
+  def verdict(per_run):
+    rows, _ = report.summarize(cfg, per_run)
+    return next(r for r in report.claims(cfg, per_run, rows, "umaze")
+                if r["claim"] == 4 and r["comparison"] == "VERDICT")["evidence"]
+  assert "success" not in verdict({0: d, 1: d})  # 9 of 10 agents end at 1.0: mean 0.9
+  forgot = {**d, "success": 1.0 - learnt, "count": np.full(seeds, cap)}  # lost it at 100
+  assert "best own-last-quarter success 0.00 (< 0.8)" in verdict({0: forgot, 1: forgot})

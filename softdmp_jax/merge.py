@@ -108,9 +108,11 @@ def _first_episodes(part: tuple, cap: int) -> tuple:
   return first, n, folder, cfg, manifest, agents
 
 
-def _parts(folders) -> list[tuple]:
+def _parts(folders) -> tuple[list[tuple], dict]:
   """(first seed, seeds, folder, config, manifest, agents) of each finished folder, each
-  keeping as many episodes per agent as the one that records fewest."""
+  keeping as many episodes per agent as the one that records fewest, and {folder: a line}
+  for each part whose record that cuts (the merged summary would otherwise read as if it
+  were the part's own)."""
   if len(folders) < 2:
     raise MergeError("merge needs at least two results folders")
   parts = []
@@ -130,6 +132,10 @@ def _parts(folders) -> list[tuple]:
       raise MergeError(f"{p[2]}/agents.npz does not hold {len(p[3]['run'])} configurations x "
                        f"{p[1]} seeds ({', '.join(wrong) or 'no labels'})")
   cap = min(p[3]["learning"]["max_episodes"] for p in parts)
+  cuts = {p[2]: f"{p[2]} records up to {p[3]['learning']['max_episodes']} episodes per agent: the "
+          f"merge keeps the first {cap}, the fewest a part records"
+          f" ({int((p[5]['count'] > cap).sum())} of its agents finished more)"
+          for p in parts if p[3]["learning"]["max_episodes"] > cap and "count" in p[5]}
   parts = [_first_episodes(p, cap) for p in parts]
   base = parts[0]
   for p in parts[1:]:
@@ -140,7 +146,7 @@ def _parts(folders) -> list[tuple]:
       if p[5][k].shape[1:] != base[5][k].shape[1:]:
         raise MergeError(f"agents.npz's {k} has other shapes in {base[2]} and {p[2]} "
                          f"({base[5][k].shape[1:]} against {p[5][k].shape[1:]})")
-  return parts
+  return parts, cuts
 
 
 def _configurations(part: tuple) -> list[tuple]:
@@ -214,7 +220,7 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
   out_dir = pathlib.Path(out_dir)
   if out_dir.exists() and any(out_dir.iterdir()):
     raise MergeError(f"{out_dir}: exists and is not empty; merge into a new folder")
-  parts = _parts(folders)
+  parts, cuts = _parts(folders)
   by_label: dict[str, list] = {}
   for part in parts:
     for one in _configurations(part):
@@ -247,5 +253,8 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
   results.save_json(out_dir / "manifest.json",
                     results.manifest(started, time.perf_counter() - t, extra))
   log(f"{what} into {out_dir}/")
+  for p, _ in used:
+    if p[2] in cuts:
+      log(f"  note: {cuts[p[2]]}")
   redraw(out_dir, log=log)
   return out_dir

@@ -590,7 +590,9 @@ def test_merge_joins_configurations_over_one_seed_range(tmp_path, capsys):
             else f[k] for k in f.files}
   np.savez(e / "agents.npz", **wide)
   assert cli.main(["merge", str(a), str(e), "--seeds", "1..3", "--out", str(tmp_path / "s")]) == 0
-  capsys.readouterr()
+  # the cut is said, not silent: e's summary would otherwise read as e's own record
+  assert (f"{e} records up to {2 * cap} episodes per agent: the merge keeps the first {cap}"
+          in capsys.readouterr().out)
   _seed_slice(committed, tmp_path / "ref", 1, 3)
   with np.load(tmp_path / "s" / "agents.npz") as m, np.load(tmp_path / "ref" / "agents.npz") as r:
     for k in r.files:

@@ -59,6 +59,12 @@ def own_last_quarter(x: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
   return _own_mean(x, np.maximum(n - np.maximum(1, n // 4), 0), n)
 
 
+def seed_mean(per_seed: np.ndarray) -> float:
+  """The mean of per-agent values over the agents that have one (NaN where none has)."""
+  x = np.asarray(per_seed, np.float64)
+  return float(np.nanmean(x)) if np.isfinite(x).any() else math.nan
+
+
 def own_last_quarter_rise(x: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
   """Per agent, how much its curve still rises: the mean of x [agents, cap] over the second
   half of the last quarter of its own recorded episodes minus the mean over the first half
@@ -306,14 +312,13 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "collisions_ci95": f"[{lo_c:.1f}, {hi_c:.1f}]",
       "success_last_quarter": float(d["success"][:, tail].mean()) if common else nan,
       # each agent's own last quarter, the 80% criterion's reading (docs/reproduction.md)
-      "success_own_last_quarter": float(np.nanmean(own)) if np.isfinite(own).any() else nan,
+      "success_own_last_quarter": seed_mean(own),
       "success_own_ci95": "[{:.2f}, {:.2f}]".format(*bootstrap_ci(own)),
       "seeds_at_min_success": int((own >= MIN_SUCCESS).sum()),
       # a learning curve that has not flattened: success still rising within the last quarter.
       # False only means no rise was detected; a slow rise can hide in the seeds' noise
       # (docs/reproduction.md, session 28)
-      "success_rise_own_last_quarter": (float(np.nanmean(rise)) if np.isfinite(rise).any()
-                                        else nan),
+      "success_rise_own_last_quarter": seed_mean(rise),
       "success_rise_ci95": f"[{lo_r:+.3f}, {hi_r:+.3f}]",
       "success_still_rising": bool(lo_r > 0),
       # agents that finished more episodes than the record keeps (learning.max_episodes): their
@@ -508,8 +513,7 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
     # whether the agents learnt the task is read where each ended, its own last quarter (the
     # 80% criterion's reading, summary.csv's success_own_last_quarter), not over the episodes
     # every seed has: a seed that finishes few episodes would put that window early in the run
-    own = own_last_quarter(d["success"], d["count"], cap)
-    success_of[run["label"]] = float(np.nanmean(own)) if np.isfinite(own).any() else math.nan
+    success_of[run["label"]] = seed_mean(own_last_quarter(d["success"], d["count"], cap))
 
   def per_seed(label, metric, n):
     x = episodes_of[label][metric]

@@ -356,9 +356,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
   args = build_parser().parse_args(argv)
   from softdmp_jax import distributed
-  from softdmp_jax.parallel import use_all_cpu_cores
+  from softdmp_jax.parallel import claim_gpu_memory, use_all_cpu_cores
 
   use_all_cpu_cores(args.devices)  # before JAX starts a backend
+  claim_gpu_memory()
   try:  # checks the flags before JAX starts
     distributed.initialize(args.coordinator, args.num_processes, args.process_id,
                            auto=args.distributed)

@@ -33,6 +33,21 @@ def use_all_cpu_cores(n: int | None = None) -> None:
   os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={max(1, n)}".strip()
 
 
+# A GPU's share JAX may take (its own default is 0.75). The many-agent programs hold most
+# of their memory in replay buffers and camera frames that live for the whole run, so the
+# default leaves a quarter of an 80 GB card idle while a 255-agent step needs more than
+# 60 GB. 0.95 leaves room for the CUDA libraries' workspaces (cuBLAS, cuDNN).
+GPU_MEMORY_FRACTION = "0.95"
+
+
+def claim_gpu_memory() -> None:
+  """Let JAX take GPU_MEMORY_FRACTION of each GPU, unless XLA_PYTHON_CLIENT_MEM_FRACTION or
+  XLA_PYTHON_CLIENT_PREALLOCATE is set (the user's choice wins). Must run before JAX
+  initialises its backends; it has no effect on a CPU."""
+  if not {"XLA_PYTHON_CLIENT_MEM_FRACTION", "XLA_PYTHON_CLIENT_PREALLOCATE"} & set(os.environ):
+    os.environ["XLA_PYTHON_CLIENT_MEM_FRACTION"] = GPU_MEMORY_FRACTION
+
+
 def batch_mesh(devices=None) -> Mesh:
   """A 1-D mesh named 'batch' over `devices` (default: every local device)."""
   devices = jax.local_devices() if devices is None else devices

@@ -169,6 +169,27 @@ def test_fast_solver_keeps_the_trajectory(env, reset, step):
   np.testing.assert_array_equal(touched, np.asarray(ref.info["collision"]))
 
 
+def test_fixed_trip_solver_loop_keeps_the_trajectory(env):
+  """solver_loop="fixed" (envs.fixed_trips) runs MJX's own solver iterations as a masked scan
+  of `iterations` trips: on the wall-pressing path it gives the while loop's poses and the
+  same contacts at every step, and MJX's solve still has the one while loop it replaces."""
+  from softdmp_jax.envs.fixed_trips import solve_while_loops
+  import mujoco.mjx as mjx
+
+  fixed = make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
+                   start_noise_xy=0.0, start_noise_heading=0.0, max_episode_steps=2000,
+                   **SOLVERS["fixed"])
+  data = mjx.forward(env.mjx_model, mjx.make_data(env.mjx_model))
+  assert solve_while_loops(env.mjx_model, data) == 1
+  rng = np.random.default_rng(0)
+  actions = np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)])
+  ours, ref = mjx_roller(fixed)(actions), mjx_roller(env)(actions)
+  touched = np.asarray(ours.info["collision"])
+  assert touched.sum() > 50
+  np.testing.assert_array_equal(touched, np.asarray(ref.info["collision"]))
+  np.testing.assert_allclose(np.asarray(ours.data.qpos), np.asarray(ref.data.qpos), atol=1e-5)
+
+
 def test_collision_flag_iff_touching(env):
   m, d = env.mj_model, mujoco.MjData(env.mj_model)
   rng = np.random.default_rng(3)

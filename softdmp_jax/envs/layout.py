@@ -168,10 +168,14 @@ def merge_walls(grid, cell: float, wall: float) -> np.ndarray:
   return np.asarray(boxes, np.float64).reshape(-1, 4)
 
 
+_SOLVER_NAMES = {"newton": "Newton", "cg": "CG"}  # MJCF's <option solver=...>
+
+
 def scene_mjcf(layout: MazeLayout, timestep: float | None = None,
                ls_iterations: int | None = None, n_walls: int | None = None,
                model_name: str | None = None, *, iterations: int | None = None,
-               tolerance: float | None = None, max_contacts: int = 0) -> str:
+               tolerance: float | None = None, max_contacts: int = 0,
+               solver: str = "newton") -> str:
   """MJCF of the maze (floor, merged walls, red goal post) and the robot.
 
   The robot is a planar base (slide x, slide y, hinge yaw) driven by velocity actuators; its
@@ -192,7 +196,8 @@ def scene_mjcf(layout: MazeLayout, timestep: float | None = None,
   solver loop runs until every robot of a vmapped batch meets the tolerance, so a float32
   batch can run to the cap. max_contacts > 0 keeps only the that many deepest chassis-wall
   contacts (MJX's `max_contact_points`; exact while the chassis touches at most that many
-  walls at once), so the solver sees max_contacts contacts instead of one per wall.
+  walls at once), so the solver sees max_contacts contacts instead of one per wall. solver
+  names MuJoCo's constraint solver: newton (its default) or cg.
 
   n_walls pads the walls to that many boxes with small ones 100 m outside the maze, which the
   robot never reaches, so that the scenes of several mazes have one model structure and one
@@ -220,7 +225,9 @@ def scene_mjcf(layout: MazeLayout, timestep: float | None = None,
   camx, camy, camz = r["camera_pos"]
   custom = (f'\n  <custom><numeric name="max_contact_points" data="{max_contacts}"/></custom>'
             if max_contacts > 0 else "")
-  solver = "".join(f' {k}="{v:g}"' for k, v in (
+  if solver not in _SOLVER_NAMES:
+    raise ValueError(f"solver must be one of {sorted(_SOLVER_NAMES)}, got {solver!r}")
+  solver = f' solver="{_SOLVER_NAMES[solver]}"' + "".join(f' {k}="{v:g}"' for k, v in (
       ("timestep", timestep), ("iterations", iterations), ("ls_iterations", ls_iterations),
       ("tolerance", tolerance)) if v is not None)
   return f"""<mujoco model="{model_name or 'turtlebot3_' + layout.name}">

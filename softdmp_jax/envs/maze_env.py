@@ -31,6 +31,7 @@ for _line in _probe.getvalue().splitlines():
     print(_line)
 
 from softdmp_jax.envs import sensors
+from softdmp_jax.envs.fixed_trips import fixed_trips
 from softdmp_jax.options import (check_fields, each, finite, in_range, nonneg, nonneg_int, one_of,
                                  option, positive, positive_int, require)
 from softdmp_jax.envs.layout import (COLORS, GOAL_HEIGHT, GOAL_RADIUS, ROBOT, MazeLayout,
@@ -64,6 +65,12 @@ class MazeOptions:
   iterations: int = option(8, "the physics solver's Newton iteration cap", positive_int)
   ls_iterations: int = option(5, "the physics solver's line-search cap", positive_int)
   tolerance: float = option(1e-6, "the physics solver's tolerance", positive)
+  solver: str = option("newton", "the physics constraint solver: newton or cg (MuJoCo's "
+                       "Newton and conjugate-gradient solvers)", one_of("newton", "cg"))
+  solver_loop: str = option("while", "the solver's iteration loop: while (stop when every "
+                            "robot of the batch converged) or fixed (always `iterations` "
+                            "masked trips, no host round trip; envs.fixed_trips)",
+                            one_of("while", "fixed"))
   max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
                              nonneg_int)
   substep_unroll: int = option(1, "lax.scan unroll of the physics substeps", positive_int)
@@ -179,7 +186,8 @@ class MazeEnv:
     self.mj_models = tuple(mujoco.MjModel.from_xml_string(
         scene_mjcf(l, options.timestep, options.ls_iterations, n_walls, name,
                    iterations=options.iterations, tolerance=options.tolerance,
-                   max_contacts=options.max_contacts)) for l in layouts)
+                   max_contacts=options.max_contacts, solver=options.solver))
+        for l in layouts)
     self.mj_model = self.mj_models[0]
     # this process's device: in a multi-process run jax.devices()[0] may be another's
     put = lambda m: mjx.put_model(m, device=jax.local_devices()[0])
@@ -290,11 +298,14 @@ class MazeEnv:
     action's (v, omega). Returns (data, touched): touched if the chassis met a wall at any
     substep."""
     v, w = self._actions[action, 0], self._actions[action, 1]
+    solver_loop = (fixed_trips(self.options.iterations) if self.options.solver_loop == "fixed"
+                   else contextlib.nullcontext())
 
     def substep(d, _):
       th = d.qpos[2]
       d = d.replace(ctrl=jnp.stack([v * jnp.cos(th), v * jnp.sin(th), w]))
-      d = mjx.step(geo.model, d)
+      with solver_loop:
+        d = mjx.step(geo.model, d)
       return d, self._wall_distance(geo, d.qpos) < 0.0
 
     data, touched = jax.lax.scan(substep, data, None, length=self.options.substeps,

@@ -11,4 +11,9 @@ SOLVERS = {
     "ls20": dict(iterations=8, ls_iterations=20, tolerance=1e-6, max_contacts=4),
     "previous": dict(iterations=100, ls_iterations=20, tolerance=1e-8, max_contacts=0),
     "mujoco": dict(iterations=100, ls_iterations=50, tolerance=1e-8, max_contacts=0),
+    # the default's settings through a fixed-trip solver loop (envs.fixed_trips), MuJoCo's
+    # conjugate-gradient solver, and both
+    "fixed": dict(solver_loop="fixed"),
+    "cg": dict(solver="cg"),
+    "cg_fixed": dict(solver="cg", solver_loop="fixed"),
 }

@@ -119,7 +119,7 @@ def _parts(folders) -> tuple[list[tuple], dict]:
   for folder in map(pathlib.Path, folders):
     cfg, manifest, agents = _load(folder)
     try:
-      first = cfg["learning"].get("first_seed", 0)  # older configs predate the key: seed 0..
+      first = cfg["learning"].get("first_seed", 0)  # a config without the key starts at seed 0
       parts.append((first, cfg["learning"]["seeds"], folder, cfg, manifest, agents))
     except (KeyError, TypeError, AttributeError) as err:
       raise MergeError(f"{folder}/config.json lacks learning.seeds ({err})") from None

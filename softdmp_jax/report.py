@@ -122,7 +122,7 @@ def draw_report(cfg, layout, out_dir, agents, steps_done, interrupted,
   status = f"INTERRUPTED {stopped}; " if stopped else ""
   # a shipped sweep is named after its maze; a user's may train another name on it
   where = name if name == layout.name else f"{name} ({layout.name})"
-  robots = learning.get("robots", 1)  # older configs predate robots per agent
+  robots = learning.get("robots", 1)  # a config without the key has one robot per agent
   per_agent = f"{robots} robots per agent, " if robots > 1 else ""
   title = (f"{status}{per_agent}{seeds} seeds (mean, band ±1 std; moving average "
            f"{learning['smooth']})")
@@ -317,7 +317,7 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "seeds_at_min_success": int((own >= MIN_SUCCESS).sum()),
       # a learning curve that has not flattened: success still rising within the last quarter.
       # False only means no rise was detected; a slow rise can hide in the seeds' noise
-      # (docs/reproduction.md, session 28)
+      # (docs/reproduction.md)
       "success_rise_own_last_quarter": seed_mean(rise),
       "success_rise_ci95": f"[{lo_r:+.3f}, {hi_r:+.3f}]",
       "success_still_rising": bool(lo_r > 0),

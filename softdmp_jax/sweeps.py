@@ -50,9 +50,11 @@ def build_mdp(cfg: dict) -> TabularMDP:
 def load_task(cfg: dict):
   """What a config names, loaded and checked: the MDP, or the maze's MazeLayout."""
   if cfg["experiment"]["kind"] == "maze_learning":
-    from softdmp_jax.envs.layout import load_layout
+    from softdmp_jax.envs.layout import check_reachable, load_layout
 
-    return load_layout(cfg["env"]["maze"])
+    layout = load_layout(cfg["env"]["maze"])
+    check_reachable(layout, cfg["env"]["goal_reach"])
+    return layout
   return build_mdp(cfg["mdp"])
 
 

@@ -57,6 +57,35 @@ def test_layouts_load_and_merge_walls():
     assert 4 <= len(lay.boxes) <= 10, name
 
 
+WALLED_OFF = ("cell = 0.5\nwall = 0.15\nwall_height = 0.5\n"
+              "#######\n#S.#..#\n#..#.G#\n#######\n")  # a full wall between S and G
+
+
+def test_a_goal_the_robot_cannot_reach_is_one_error(tmp_path, capsys):
+  """A maze whose goal is walled off from its start fails before anything compiles, in the
+  Python API (make_env) and in the CLI; opening the wall (a door wider than the chassis)
+  makes it pass."""
+  from softdmp_jax import cli
+  from softdmp_jax.envs.layout import check_reachable
+
+  path = tmp_path / "walled.txt"
+  path.write_text(WALLED_OFF)
+  with pytest.raises(LayoutError, match="walled: the goal at .* cannot be reached"):
+    make_env(str(path))
+  assert cli.main(["sweep", "smoke_maze", "--set", f"env.maze='{path}'", "--dry-run"]) == 2
+  assert "cannot be reached from the start" in capsys.readouterr().err
+  door = WALLED_OFF.replace("#S.#..#", "#S....#")
+  check_reachable(load_layout_text(tmp_path, door), goal_reach=0.35)
+  for name in ROBOT_MAZES:
+    check_reachable(load_layout(name), goal_reach=0.35)
+
+
+def load_layout_text(tmp_path, text):
+  path = tmp_path / "maze.txt"
+  path.write_text(text)
+  return load_layout(str(path))
+
+
 @pytest.mark.parametrize("text, fragment", [
     ("cell = 0.25\nwall = 0.15\nwall_height = 0.5\n###\n#SX\n#G#\n", "line 5: unknown cell"),
     ("cell = 0.25\nwall = 0.15\n###\n#S#\n#G#\n", "missing header line wall_height"),
@@ -209,8 +238,8 @@ def test_collision_flag_iff_touching(env):
 
 
 def test_a_robot_pressed_to_a_wall_escapes_only_by_turning_one_way(env, reset, step):
-  """The trap behind the greedy MaxPain agents' long contacts (docs/reproduction.md, session
-  25): every action drives forward, so a robot pressed against a wall stays in contact while
+  """The trap behind the greedy MaxPain agents' long contacts (docs/reproduction.md): every
+  action drives forward, so a robot pressed against a wall stays in contact while
   it drives straight or alternates hard left and right, and leaves it within 8 control
   steps by holding one hard turn."""
   straight, left, right = 2, 0, env.num_actions - 1

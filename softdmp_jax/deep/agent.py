@@ -288,8 +288,8 @@ def make_train(env, config: DeepConfig, network=None,
                "rmsprop": optax.scale_by_rms}[config.optimizer]()
   tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)
   per_module = jax.vmap  # over the module axis; in_axes=(0, None) shares an input
-  # over an agent's robots; one robot runs unbatched, so the paper's setting is exactly the
-  # program it was before robots per agent existed (a batch of one rounds differently)
+  # over an agent's robots; one robot (the paper's setting) runs unbatched, since a vmap
+  # batch of one rounds differently from the unbatched program
   per_robot = jax.vmap if config.robots > 1 else _one_robot
   num_buffers = 2 if separate_buffers else 1
 
@@ -298,7 +298,7 @@ def make_train(env, config: DeepConfig, network=None,
       raise ValueError(f"one agent's hyperparameters need eta of shape (2,) and a scalar "
                        f"learner, got {hp.eta.shape} and {hp.learner.shape}")
     k_env, k_net, k_agent = jax.random.split(key, 3)
-    # one robot keeps the key it had before robots per agent existed (same runs, same seeds)
+    # one robot takes the env key unsplit: a split would give the paper's setting other runs
     k_robots = k_env[None] if config.robots == 1 else jax.random.split(k_env, config.robots)
     env_state = per_robot(env.reset, (0, None))(k_robots, hp.maze)  # robot axis first
     obs = jax.tree.map(lambda x: x[0], env_state.obs)
@@ -395,7 +395,7 @@ def make_train(env, config: DeepConfig, network=None,
                          loss=jnp.where(ready, loss, agent.loss), diag=diag)
 
   def learn_all(state: AgentState, hp: DeepHParams) -> AgentState:
-    if config.updates_per_step == 1:  # the program as it was before the option
+    if config.updates_per_step == 1:  # no loop: one update needs no fori_loop's carry copy
       return jax.vmap(learn)(state, hp)
     return jax.lax.fori_loop(0, config.updates_per_step,
                              lambda _, s: jax.vmap(learn)(s, hp), state)

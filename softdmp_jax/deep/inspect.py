@@ -7,8 +7,8 @@ contact (the transition's reward is the collision reward), the actions taken the
 networks' values at a sample of contact and free states: how often the hard-max weight hands
 the step to pi+, and how far apart Q-'s two best actions are (for DQN and SQL, Q's). A
 robot pressed against a wall escapes only by turning the same way for several control
-steps; driving straight or alternating left and right keeps it there (docs/reproduction.md,
-session 25). So a Q- whose actions are nearly equal there cannot tell the greedy flipped
+steps; driving straight or alternating left and right keeps it there
+(tests/test_maze_env.py). So a Q- whose actions are nearly equal there cannot tell the greedy flipped
 policy the way out. The `stuck` column counts the steps
 of a robot's runs of `STUCK_RUN` or more contact steps in a row (buffer order is robot
 order, so only learners whose transitions all go to one buffer have it).

@@ -1,6 +1,6 @@
 """The fusion Q-network of the deep agents (project choice; docs/reproduction.md).
 
-Camera branch (the earlier DMP's stack, NOTES.md): uint8 RGB scaled to [0, 1], two 3x3
+Camera branch (deep MaxPain's stack, ICDL 2018; docs/sources.md): uint8 RGB scaled to [0, 1], two 3x3
 convolutions of 16 filters with stride 2 and ReLU, a 2x2 max-pool, flattened. Lidar branch:
 ranges divided by the sensor's maximum range, one dense layer of 64 with ReLU. The branches
 are concatenated and go through a dense layer of 256 with ReLU to one Q-value per action.

@@ -84,45 +84,11 @@ def random_walk_success(maze: str, batch: int, caps=(500, 1000, 2000), seed: int
           "success_within": {str(c): float(np.mean((first > 0) & (first <= c))) for c in caps}}
 
 
-def shortest_path(layout, clearance: float, goal_reach: float, resolution: float = 0.025
-                  ) -> float:
-  """Length (m) of the shortest path of the chassis centre from the start to within goal_reach
-  of the goal, keeping `clearance` from every wall (Dijkstra on a grid of `resolution` m,
-  8-connected): a lower bound for any driven path, turns not counted."""
-  import heapq
-
-  x0, x1, y0, y1 = layout.extent
-  xs, ys = np.arange(x0, x1, resolution), np.arange(y0, y1, resolution)
-  gx, gy = np.meshgrid(xs, ys, indexing="ij")
-  b = layout.boxes
-  dx = np.maximum(np.abs(gx[..., None] - b[:, 0]) - b[:, 2], 0)
-  dy = np.maximum(np.abs(gy[..., None] - b[:, 1]) - b[:, 3], 0)
-  free = np.hypot(dx, dy).min(-1) > clearance
-  goal = np.hypot(gx - layout.goal[0], gy - layout.goal[1]) < goal_reach
-  start = (int(np.argmin(np.abs(xs - layout.start[0]))), int(np.argmin(np.abs(ys - layout.start[1]))))
-  dist = np.full(free.shape, np.inf)
-  dist[start] = 0.0
-  heap = [(0.0, start)]
-  moves = [(i, j, resolution * np.hypot(i, j)) for i in (-1, 0, 1) for j in (-1, 0, 1) if i or j]
-  while heap:
-    d, (i, j) = heapq.heappop(heap)
-    if goal[i, j]:
-      return float(d)
-    if d > dist[i, j]:
-      continue
-    for di, dj, c in moves:
-      a, bb = i + di, j + dj
-      if 0 <= a < free.shape[0] and 0 <= bb < free.shape[1] and free[a, bb] and d + c < dist[a, bb]:
-        dist[a, bb] = d + c
-        heapq.heappush(heap, (d + c, (a, bb)))
-  return math.inf
-
-
 def task_horizon(maze: str, gamma=(0.9, 0.99), **options) -> dict:
   """How far the goal is in control steps and what its reward is worth at the start: the
   shortest path (`shortest_path`, clearance the chassis radius) over the distance one control
   step drives, and goal_reward * gamma^steps for each gamma."""
-  from softdmp_jax.envs.layout import ROBOT, load_layout
+  from softdmp_jax.envs.layout import ROBOT, load_layout, shortest_path
   from softdmp_jax.envs.maze_env import MazeOptions
 
   o = MazeOptions(**options)

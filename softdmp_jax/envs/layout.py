@@ -20,7 +20,7 @@ ROBOT_MAZES = ("umaze", "tmaze", "three_room")
 
 HEADER_KEYS = {"cell": float, "wall": float, "wall_height": float, "start_heading_deg": float}
 
-# Turtlebot3 Waffle Pi (NOTES.md: ROBOTIS specs and Gazebo model).
+# Turtlebot3 Waffle Pi (ROBOTIS e-Manual specifications and Gazebo model; docs/sources.md).
 ROBOT = dict(
     length=0.281, width=0.306, height=0.141, mass=1.8, ground_clearance=0.010,
     collision_radius=0.153,  # a sphere over the half-width; MJX collides spheres with boxes
@@ -166,6 +166,79 @@ def merge_walls(grid, cell: float, wall: float) -> np.ndarray:
       else:
         r += 1
   return np.asarray(boxes, np.float64).reshape(-1, 4)
+
+
+def free_centres(layout: MazeLayout, clearance: float, resolution: float = 0.025):
+  """The grid of chassis-centre positions (xs, ys, free[x, y]) over the maze's extent, free
+  where the centre keeps more than `clearance` from every wall."""
+  x0, x1, y0, y1 = layout.extent
+  xs, ys = np.arange(x0, x1, resolution), np.arange(y0, y1, resolution)
+  gx, gy = np.meshgrid(xs, ys, indexing="ij")
+  b = layout.boxes
+  dx = np.maximum(np.abs(gx[..., None] - b[:, 0]) - b[:, 2], 0)
+  dy = np.maximum(np.abs(gy[..., None] - b[:, 1]) - b[:, 3], 0)
+  return xs, ys, np.hypot(dx, dy).min(-1) > clearance
+
+
+def _nearest(xs, ys, point) -> tuple[int, int]:
+  return int(np.argmin(np.abs(xs - point[0]))), int(np.argmin(np.abs(ys - point[1])))
+
+
+def shortest_path(layout: MazeLayout, clearance: float, goal_reach: float,
+                  resolution: float = 0.025) -> float:
+  """Length (m) of the shortest path of the chassis centre from the start to within goal_reach
+  of the goal, keeping `clearance` from every wall (Dijkstra on a grid of `resolution` m,
+  8-connected): a lower bound for any driven path, turns not counted; inf if there is none."""
+  import heapq
+
+  xs, ys, free = free_centres(layout, clearance, resolution)
+  gx, gy = np.meshgrid(xs, ys, indexing="ij")
+  goal = np.hypot(gx - layout.goal[0], gy - layout.goal[1]) < goal_reach
+  start = _nearest(xs, ys, layout.start)
+  dist = np.full(free.shape, np.inf)
+  dist[start] = 0.0
+  heap = [(0.0, start)]
+  moves = [(i, j, resolution * np.hypot(i, j)) for i in (-1, 0, 1) for j in (-1, 0, 1) if i or j]
+  while heap:
+    d, (i, j) = heapq.heappop(heap)
+    if goal[i, j]:
+      return float(d)
+    if d > dist[i, j]:
+      continue
+    for di, dj, c in moves:
+      a, bb = i + di, j + dj
+      if 0 <= a < free.shape[0] and 0 <= bb < free.shape[1] and free[a, bb] and d + c < dist[a, bb]:
+        dist[a, bb] = d + c
+        heapq.heappush(heap, (d + c, (a, bb)))
+  return math.inf
+
+
+def check_reachable(layout: MazeLayout, goal_reach: float,
+                    clearance: float = ROBOT["collision_radius"], resolution: float = 0.025):
+  """Raise LayoutError unless the chassis centre can drive from the start to within goal_reach
+  of the goal keeping `clearance` (the chassis radius) off every wall: a flood fill of the
+  free centres (`free_centres`, 8-connected). A start inside a wall fails too."""
+  xs, ys, free = free_centres(layout, clearance, resolution)
+  gx, gy = np.meshgrid(xs, ys, indexing="ij")
+  goal = np.hypot(gx - layout.goal[0], gy - layout.goal[1]) < goal_reach
+  reached = np.zeros_like(free)
+  reached[_nearest(xs, ys, layout.start)] = True
+  reached &= free
+  while reached.any() and not (reached & goal).any():
+    grown = reached.copy()
+    grown[1:] |= reached[:-1]
+    grown[:-1] |= reached[1:]
+    grown[:, 1:] |= grown[:, :-1].copy()
+    grown[:, :-1] |= grown[:, 1:].copy()
+    grown &= free
+    if (grown == reached).all():
+      break
+    reached = grown
+  if not (reached & goal).any():
+    raise LayoutError(
+        f"{layout.name}: the goal at ({layout.goal[0]:g}, {layout.goal[1]:g}) cannot be reached "
+        f"from the start at ({layout.start[0]:g}, {layout.start[1]:g}): no path keeps the "
+        f"chassis ({clearance:g} m radius) off the walls to within goal_reach = {goal_reach:g} m")
 
 
 _SOLVER_NAMES = {"newton": "Newton", "cg": "CG"}  # MJCF's <option solver=...>

@@ -5,7 +5,7 @@ action)`, jit-able and vmappable across thousands of robots. Physics: a planar b
 slide y, hinge yaw) with velocity actuators, steered every substep to the differential-drive
 velocities of the chosen action (v along the heading, omega about z); `substeps` MJX steps in
 a `lax.scan` make one control period. One env may hold several mazes, each robot in one of
-them (so one program trains on all three at once). Rewards (NOTES.md): +5 on reaching the
+them (so one program trains on all three at once). Rewards (DMP, 2021; docs/sources.md): +5 on reaching the
 goal (absorbing), -0.5 for every control step in which the chassis touched a wall (the
 episode goes on).
 """
@@ -35,7 +35,7 @@ from softdmp_jax.envs.fixed_trips import fixed_trips
 from softdmp_jax.options import (check_fields, each, finite, in_range, nonneg, nonneg_int, one_of,
                                  option, positive, positive_int, require)
 from softdmp_jax.envs.layout import (COLORS, GOAL_HEIGHT, GOAL_RADIUS, ROBOT, MazeLayout,
-                                     load_layout, scene_mjcf)
+                                     check_reachable, load_layout, scene_mjcf)
 
 OBS_KEYS = ("lidar", "image", "pose", "goal")
 
@@ -178,6 +178,8 @@ class MazeEnv:
     heights = {l.wall_height for l in layouts}
     if len(heights) > 1:
       raise ValueError(f"mazes stepped together need one wall_height, got {sorted(heights)}")
+    for l in layouts:
+      check_reachable(l, options.goal_reach)
     self.layouts, self.layout = layouts, layouts[0]
     self.options = options
     n_box = max(len(l.boxes) for l in layouts)

@@ -2,10 +2,10 @@
 builds its choices from them)."""
 
 # Named physics-solver settings for benchmarks and comparisons (`softdmp bench env --solver`):
-# "default" is MazeOptions' own; "ls20" the default of 2026-12-15 before the line-search cap
-# went to 5 (measured on a GPU, docs/performance.md); "previous" the project's default before
-# that day; "mujoco" MuJoCo's defaults (100 Newton iterations, 50 line-search steps, tolerance 1e-8,
-# every chassis-wall pair a contact).
+# "default" is MazeOptions' own; "ls20" the default with a line-search cap of 20 (the cap of the
+# committed fast-task grids, docs/performance.md); "previous" 100 Newton iterations, cap 20,
+# tolerance 1e-8 and every chassis-wall pair a contact; "mujoco" MuJoCo's defaults (100 Newton
+# iterations, 50 line-search steps, tolerance 1e-8, every chassis-wall pair a contact).
 SOLVERS = {
     "default": {},
     "ls20": dict(iterations=8, ls_iterations=20, tolerance=1e-6, max_contacts=4),

@@ -1,7 +1,8 @@
 """Tabular MDPs: the 9x9 U-maze grid world (paper Figs 1-3) and the 1x21 chain (Fig 5).
 
 Layouts come from ASCII files in `mazes/` (see `grid_maze`); every number that the paper leaves
-open is a project choice documented in `../shared/paper/NOTES.md` and kept configurable here.
+open is a project choice, kept configurable here (docs/sources.md lists the facts taken from
+the paper's predecessors, docs/tabular.md the choices).
 """
 from __future__ import annotations
 

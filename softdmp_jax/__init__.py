@@ -2,8 +2,10 @@
 
 The paper's operators, the tabular MDPs and exact QVI are importable from the top level
 (`sd.mellowmax`, `sd.grid_maze`, `sd.chain`, `sd.TabularMDP`, `sd.q_value_iteration`), and so
-is the maze environment (`sd.make_env`, `sd.MazeOptions`; imported on first use, since it
-brings MuJoCo). The learners live in `softdmp_jax.tabular.learning` and `softdmp_jax.deep`,
+are the maze environment (`sd.make_env`, `sd.MazeOptions`), the gymnax adapter
+(`sd.make_gymnax_env`) and the deep learner (`sd.make_train`, `sd.DeepConfig`,
+`sd.hparams_for`, `sd.stack_hparams`), imported on first use. The env contract the learner
+reads is `softdmp_jax.envs.base`; the tabular learner lives in `softdmp_jax.tabular.learning`,
 the command line in `softdmp_jax.cli` (`softdmp`).
 """
 from softdmp_jax.operators import (  # noqa: F401
@@ -22,7 +24,11 @@ from softdmp_jax.tabular.qvi import q_value_iteration  # noqa: F401
 
 __version__ = "0.1.0"
 
-_LAZY = {"make_env": "softdmp_jax.envs.maze_env", "MazeOptions": "softdmp_jax.envs.maze_env"}
+# imported on first use: they bring MuJoCo, flax and optax
+_LAZY = {"make_env": "softdmp_jax.envs.maze_env", "MazeOptions": "softdmp_jax.envs.maze_env",
+         "make_gymnax_env": "softdmp_jax.envs.adapters.gymnax",
+         "DeepConfig": "softdmp_jax.deep.agent", "make_train": "softdmp_jax.deep.agent",
+         "hparams_for": "softdmp_jax.deep.agent", "stack_hparams": "softdmp_jax.deep.agent"}
 
 
 def __getattr__(name):

@@ -20,6 +20,7 @@ import argparse
 import math
 import sys
 
+from softdmp_jax.config import KINDS
 from softdmp_jax.deep.networks import CONVS
 from softdmp_jax.envs.solvers import SOLVERS
 
@@ -75,6 +76,7 @@ def _cmd_sweep(args) -> int:
     print(json.dumps(cfgs[0] if len(cfgs) == 1 else cfgs, indent=2, default=str))
     return 0
   from softdmp_jax.checkpoint import CheckpointError
+  from softdmp_jax.parallel import DeviceMemoryError
   from softdmp_jax.sweeps import execute
 
   try:  # train and report
@@ -82,7 +84,7 @@ def _cmd_sweep(args) -> int:
   except KeyboardInterrupt:
     print("softdmp: interrupted", file=sys.stderr)
     return 130
-  except CheckpointError as err:
+  except (CheckpointError, DeviceMemoryError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   print(f"results: {', '.join(map(str, outs))}")
@@ -96,7 +98,7 @@ def _cmd_redraw(args) -> int:
   from softdmp_jax.envs.layout import LayoutError
 
   try:
-    from softdmp_jax.report import redraw
+    from softdmp_jax.analysis.report import redraw
 
     for folder in args.folder:
       redraw(folder, smooth=args.smooth)
@@ -187,14 +189,19 @@ def _cmd_bench(args) -> int:
       print(f"softdmp: --timesteps: {err}", file=sys.stderr)
       return 2
   if args.target == "agents":
-    from softdmp_jax.deep import bench as agent_bench
+    from softdmp_jax.bench import agents as agent_bench
+    from softdmp_jax.parallel import DeviceMemoryError
 
-    return agent_bench.main(args, plan)
+    try:
+      return agent_bench.main(args, plan)
+    except DeviceMemoryError as err:
+      print(f"softdmp: {err}", file=sys.stderr)
+      return 2
   if args.target == "env":
-    from softdmp_jax.envs import bench as env_bench
+    from softdmp_jax.bench import env as env_bench
 
     return env_bench.main(args, plan.cfgs[0] if plan else None)
-  from softdmp_jax import bench
+  from softdmp_jax.bench import tabular as bench
 
   return bench.main(args)
 
@@ -248,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
   sp.set_defaults(fn=_cmd_list)
 
   sp = sub.add_parser("keys", help="every key a sweep config may set, with its default")
-  sp.add_argument("kind", nargs="?", choices=["qvi", "tabular_learning", "maze_learning"],
+  sp.add_argument("kind", nargs="?", choices=KINDS,
                   help="one experiment kind (default: all)")
   sp.set_defaults(fn=_cmd_keys)
 
@@ -347,8 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
                   help="agents: also time the parts of a step (physics, act, learn) apart")
   sp.add_argument("--profile", default=None, metavar="DIR",
                   help="agents: trace one more chunk into DIR and print its slowest kernels")
-  sp.add_argument("--grid-steps", type=int, default=100_000,
-                  help="agents: steps per agent of the full-grid estimate")
+  sp.add_argument("--grid-steps", type=int, default=None,
+                  help="agents: steps per agent of the full-grid estimate (default: the "
+                  "config's learning.n_steps with --config, else 100000)")
   sp.set_defaults(fn=_cmd_bench)
   return p
 

@@ -25,6 +25,12 @@ from softdmp_jax.options import (OptionError, gamma, kind_of, nonneg, one_of, po
 SWEEP_DIR = pathlib.Path(__file__).resolve().parents[1] / "sweeps"
 
 
+# deep learners' experiment kinds: the paper's robot mazes, and any env an adapter brings in
+DEEP_KINDS = ("maze_learning", "env_learning")
+KINDS = ("qvi", "tabular_learning", *DEEP_KINDS)
+ENV_SUITES = ("gymnax",)
+
+
 class ConfigError(ValueError):
   """A config that cannot run; the message names the file and key."""
 
@@ -77,6 +83,7 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
   """For each experiment kind, each section's keys. The settings the code runs on are read
   off their dataclasses and signatures, so that a default or a check is written once."""
   from softdmp_jax.deep.agent import DeepConfig, hparams_for
+  from softdmp_jax.envs.adapters.gymnax import GymnaxOptions
   from softdmp_jax.envs.maze_env import MazeOptions, make_env
   from softdmp_jax.policies import BEHAVIOURS, HParams
   from softdmp_jax.tabular.learning import TabularConfig
@@ -104,6 +111,26 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
          "image_height": Key("int", h, nonneg, "camera rows; 0 for no camera"),
          "image_width": Key("int", w, nonneg, "camera columns; 0 for no camera"),
          **_from_fields(MazeOptions)}
+  deep_learning = {
+      **_sweep_keys(seeds=5, smooth=10),
+      "checkpoint_every": Key("int", 10, nonneg, "chunks between checkpoints (0: none)"),
+      "keep_checkpoint": Key("bool", False, None, "keep the finished run's last "
+                             "checkpoint: --resume with a larger n_steps extends it"),
+      **_from_fields(DeepConfig),
+      # per-agent hyperparameters (traced leaves; a [[run]] may override some)
+      "alpha": Key("float", deep["alpha"], positive, "learning rate of SQL/DQN and Q+"),
+      "alpha_minus": Key("float", deep["alpha_minus"], positive, "learning rate of Q-"),
+      "gamma": Key("float", deep["gamma"], gamma, "discount of SQL/DQN"),
+      "gamma_plus": Key("float", deep["gamma_plus"], gamma, "discount of Q+"),
+      "gamma_minus": Key("float", deep["gamma_minus"], gamma, "discount of Q-"),
+      "epsilon": Key("float", deep["epsilon"], prob, "final exploration probability"),
+      "behaviour": Key("str", deep["behaviour"], one_of(*BEHAVIOURS),
+                       "acting reading: soft (the backup's etas), greedy (argmax + "
+                       "epsilon), boltzmann (tau0 / (1 + episode tau_k))"),
+      "tau0": Key("float", deep["tau0"], positive, "boltzmann: initial temperature"),
+      "tau_k": Key("float", deep["tau_k"], nonneg,
+                   "boltzmann: temperature decay per episode"),
+  }
   return {
       "qvi": {
           "experiment": _experiment("qvi"),
@@ -126,30 +153,13 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
               "epsilon": Key("float", sql["epsilon"], prob, "epsilon-uniform exploration"),
           },
       },
-      "maze_learning": {
-          "experiment": _experiment("maze_learning"),
-          "env": env,
-          "learning": {
-              **_sweep_keys(seeds=5, smooth=10),
-              "checkpoint_every": Key("int", 10, nonneg, "chunks between checkpoints (0: none)"),
-              "keep_checkpoint": Key("bool", False, None, "keep the finished run's last "
-                                     "checkpoint: --resume with a larger n_steps extends it"),
-              **_from_fields(DeepConfig),
-              # per-agent hyperparameters (traced leaves; a [[run]] may override some)
-              "alpha": Key("float", deep["alpha"], positive, "learning rate of SQL/DQN and Q+"),
-              "alpha_minus": Key("float", deep["alpha_minus"], positive, "learning rate of Q-"),
-              "gamma": Key("float", deep["gamma"], gamma, "discount of SQL/DQN"),
-              "gamma_plus": Key("float", deep["gamma_plus"], gamma, "discount of Q+"),
-              "gamma_minus": Key("float", deep["gamma_minus"], gamma, "discount of Q-"),
-              "epsilon": Key("float", deep["epsilon"], prob, "final exploration probability"),
-              "behaviour": Key("str", deep["behaviour"], one_of(*BEHAVIOURS),
-                               "acting reading: soft (the backup's etas), greedy (argmax + "
-                               "epsilon), boltzmann (tau0 / (1 + episode tau_k))"),
-              "tau0": Key("float", deep["tau0"], positive, "boltzmann: initial temperature"),
-              "tau_k": Key("float", deep["tau_k"], nonneg,
-                           "boltzmann: temperature decay per episode"),
-          },
-      },
+      "maze_learning": {"experiment": _experiment("maze_learning"), "env": env,
+                        "learning": deep_learning},
+      "env_learning": {"experiment": _experiment("env_learning"),
+                       "env": {"suite": Key("str", "gymnax", one_of(*ENV_SUITES),
+                                            "the env suite (an optional extra)"),
+                               **_from_fields(GymnaxOptions)},
+                       "learning": deep_learning},
   }
 
 
@@ -162,6 +172,13 @@ def maze_options(env: dict) -> dict:
   return {**_fields_of(MazeOptions, env),
           "image_size": (env["image_height"], env["image_width"]) if camera else None,
           "obs_keys": ("lidar", "image") if camera else ("lidar",), "final_obs": True}
+
+
+def gymnax_options(env: dict):
+  """The GymnaxOptions of a resolved env_learning [env] section (suite = "gymnax")."""
+  from softdmp_jax.envs.adapters.gymnax import GymnaxOptions
+
+  return GymnaxOptions(**_fields_of(GymnaxOptions, env))
 
 
 def _fields_of(cls, section: dict) -> dict:
@@ -343,7 +360,7 @@ def validate(raw: dict, where: str = "config") -> dict:
     raise ConfigError(f"{where}: experiment.kind must be one of {sorted(schemas())} "
                       f"(got {kind!r})")
   schema = schemas()[kind]
-  learns = kind in ("tabular_learning", "maze_learning")
+  learns = kind in ("tabular_learning", *DEEP_KINDS)
   sections = set(schema) | ({"run"} if learns else set())
   unknown = sorted(set(raw) - sections)
   if unknown:
@@ -378,6 +395,11 @@ def validate(raw: dict, where: str = "config") -> dict:
 
       section = "env"
       MazeOptions(**maze_options(out["env"]))
+      section = "learning"
+      deep_config(out["learning"])
+    elif kind == "env_learning":
+      section = "env"
+      gymnax_options(out["env"])
       section = "learning"
       deep_config(out["learning"])
     elif kind == "tabular_learning":

@@ -30,7 +30,8 @@ import numpy as np
 
 from softdmp_jax import results
 from softdmp_jax.config import first_difference
-from softdmp_jax.report import EPISODE_FIELDS, redraw
+from softdmp_jax.analysis.report import redraw
+from softdmp_jax.results import EPISODE_FIELDS
 
 # agents.npz's per-episode records, [agents, max_episodes]
 RECORD_FIELDS = tuple(k for k in EPISODE_FIELDS if k != "count")

@@ -48,6 +48,51 @@ def claim_gpu_memory() -> None:
     os.environ["XLA_PYTHON_CLIENT_MEM_FRACTION"] = GPU_MEMORY_FRACTION
 
 
+class DeviceMemoryError(MemoryError):
+  """A run whose state cannot fit its devices; the message names the size and the settings
+  that set it."""
+
+
+def state_bytes(abstract_state) -> int:
+  """Bytes of a pytree of arrays or ShapeDtypeStructs (`jax.eval_shape`: nothing compiles)."""
+  return int(sum(np.prod(x.shape, dtype=np.int64) * x.dtype.itemsize  # PRNG keys too
+                 for x in jax.tree.leaves(abstract_state)))
+
+
+def device_bytes_limit(device=None) -> int | None:
+  """The memory JAX may use on `device` (default: the first local one), or None where the
+  backend does not say (the CPU)."""
+  device = device or jax.local_devices()[0]
+  try:
+    stats = device.memory_stats()
+  except Exception:  # backends without memory statistics
+    return None
+  return int(stats["bytes_limit"]) if stats and "bytes_limit" in stats else None
+
+
+# The state is updated in place (donated), so a run needs it once plus the step's own
+# intermediates (the minibatch's frames, the networks' activations and gradients), which
+# grow with the agents but not with the buffers: the 255-agent paper grid's step asks for a
+# further 14.6 GiB in one allocation on an H100. A quarter of the device is kept for them.
+STATE_SHARE = 0.75
+
+
+def check_fits(abstract_state, n_devices: int, what: str, settings: str) -> int:
+  """Stop with one message, before anything compiles, if a run's state cannot fit its
+  devices. abstract_state: the batch's state (`jax.eval_shape`), laid over n_devices;
+  what / settings: names the run and the settings that size it in the message. Returns the
+  bytes per device."""
+  per_device = -(-state_bytes(abstract_state) // max(1, n_devices))
+  limit = device_bytes_limit()
+  if limit is not None and per_device > STATE_SHARE * limit:
+    raise DeviceMemoryError(
+        f"{what}: its state needs {per_device / 2**30:.1f} GiB per device, more than "
+        f"{STATE_SHARE:.0%} of the {limit / 2**30:.1f} GiB JAX may use there (the rest is the "
+        f"step's own working memory); lower {settings}, split the grid into seed ranges "
+        "(learning.first_seed, then softdmp merge), or run on more devices")
+  return per_device
+
+
 def batch_mesh(devices=None) -> Mesh:
   """A 1-D mesh named 'batch' over `devices` (default: every local device)."""
   devices = jax.local_devices() if devices is None else devices

@@ -21,6 +21,15 @@ import tempfile
 
 import numpy as np
 
+# agents.npz, what a deep sweep records per agent ([N, ...], run after run, seed after seed
+# within a run): every episode (EPISODE_FIELDS, [N, max_episodes] but count [N]), and the
+# diagnostics of what each module trained on (DIAG_FIELDS: updates [N, 2] per module,
+# acted_plus [N] steps acting from pi+, value_sum [N, 2, 2] V+ and |V-| summed over free and
+# wall-contact states, value_n [N, 2] those states' counts)
+EPISODE_FIELDS = ("length", "collisions", "ret", "success", "bumps", "count")
+DIAG_FIELDS = ("updates", "acted_plus", "value_sum", "value_n")
+AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS + DIAG_FIELDS
+
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "mujoco", "mujoco-mjx",
             "matplotlib", "softdmp-jax")
 

@@ -5,7 +5,7 @@
   named; a bad input fails here, with one message, before anything compiles.
 - train: the learners, chunk by chunk (QVI in one call): `_run_qvi`,
   `_run_tabular_learning`, `deep.sweep.run_maze_learning`.
-- report: summaries and figures (softdmp_jax.report) into each `ResultsFolder`, then the
+- report: summaries and figures (softdmp_jax.analysis.report) into each `ResultsFolder`, then the
   manifest once the run is complete.
 
 `execute(prepare(cfgs, "results"))` is what `softdmp sweep` runs; `run_sweep` and
@@ -24,8 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from softdmp_jax import report, results
-from softdmp_jax.config import ConfigError, joint_problem, tabular_config
+from softdmp_jax import results
+from softdmp_jax.analysis import report
+from softdmp_jax.config import (DEEP_KINDS, ConfigError, gymnax_options, joint_problem,
+                                tabular_config)
 from softdmp_jax.interrupts import sigterm_as_ctrl_c
 from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
 from softdmp_jax.policies import learner_of
@@ -48,7 +50,15 @@ def build_mdp(cfg: dict) -> TabularMDP:
 
 
 def load_task(cfg: dict):
-  """What a config names, loaded and checked: the MDP, or the maze's MazeLayout."""
+  """What a config names, loaded and checked: the MDP, the maze's MazeLayout, or an
+  adapter's env (its suite imported, its name checked)."""
+  if cfg["experiment"]["kind"] == "env_learning":
+    from softdmp_jax.envs.adapters.gymnax import GymnaxEnv
+
+    try:
+      return GymnaxEnv(gymnax_options(cfg["env"]))
+    except (ImportError, ValueError) as err:
+      raise ConfigError(f"{cfg['experiment']['name']}: env: {err}") from None
   if cfg["experiment"]["kind"] == "maze_learning":
     from softdmp_jax.envs.layout import check_reachable, load_layout
 
@@ -107,10 +117,10 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
     log(f"{', '.join(map(str, paths))}: already finished with the same config; nothing to "
         "resume")
     return paths
-  if plan.kind != "maze_learning" and jax.process_index() != 0:
+  if plan.kind not in DEEP_KINDS and jax.process_index() != 0:
     log(f"process {jax.process_index()}: {plan.kind} sweeps run whole on process 0")
     return paths
-  if resume and plan.kind == "maze_learning":  # before begin() rewrites the folders
+  if resume and plan.kind in DEEP_KINDS:  # before begin() rewrites the folders
     from softdmp_jax.checkpoint import SweepCheckpoints
 
     SweepCheckpoints(plan.work.checkpoints, {}).check_within(plan.cfgs[0]["learning"])
@@ -118,11 +128,15 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
   for f, c in zip(plan.folders, plan.cfgs):
     f.begin(c)
   with sigterm_as_ctrl_c():
-    if plan.kind == "maze_learning":
+    if plan.kind in DEEP_KINDS:
       from softdmp_jax.deep.sweep import run_maze_learning
 
-      extras, interrupted = run_maze_learning(plan.cfgs, plan.tasks, plan.folders, plan.work,
-                                              progress=progress, log=log, resume=resume)
+      agents, timing, interrupted = run_maze_learning(
+          plan.cfgs, plan.tasks, plan.folders, plan.work, progress=progress, log=log,
+          resume=resume)
+      extras = None if agents is None else [  # reported even when interrupted
+          _report_deep(c, task, f, a, timing, interrupted, log)
+          for c, task, f, a in zip(plan.cfgs, plan.tasks, plan.folders, agents)]
     else:
       runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[plan.kind]
       extras = [runner(plan.cfgs[0], plan.tasks[0], plan.folders[0].path, progress, log)]
@@ -132,7 +146,7 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
   if extras is None:  # another process of a multi-process run: process 0 finishes it
     return paths
   wall = time.perf_counter() - t0
-  keep = plan.kind == "maze_learning" and plan.cfgs[0]["learning"]["keep_checkpoint"]
+  keep = plan.kind in DEEP_KINDS and plan.cfgs[0]["learning"]["keep_checkpoint"]
   for f, extra in zip(plan.folders, extras):
     f.finish(started, wall, extra, keep_checkpoint=keep and f is plan.work)
   if plan.work not in plan.folders:  # a joint run's shared checkpoints and shards
@@ -142,6 +156,25 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
       if plan.work.path.is_dir() and not any(plan.work.path.iterdir()):
         plan.work.path.rmdir()
   return paths
+
+
+def _report_deep(cfg, task, folder: ResultsFolder, agents: dict, timing: dict,
+                 interrupted: bool, log) -> dict:
+  """A deep sweep's agents.npz (agents.partial.npz if interrupted), summary, claims and
+  figures; returns its manifest's extra."""
+  agents_name = f"agents{folder.stem(interrupted)}.npz"
+  results.save_npz(folder / agents_name, **agents)
+  best, figures = report.draw_report(cfg, task.name, folder.path, agents, timing["steps_done"],
+                                     interrupted, log)
+  log(f"  wrote {folder.path}/ (summary.csv, {', '.join([agents_name, *figures])})")
+  extra = {"agent_steps": timing["agents"] * timing["steps_done"], "timing": timing,
+           "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
+           "figures": figures}
+  if interrupted:
+    folder.save_partial_manifest(extra)
+    log(f"  resume with: softdmp sweep ... --resume (newest checkpoint: chunk "
+        f"{timing['newest_checkpoint']})")
+  return extra
 
 
 def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: bool = True,

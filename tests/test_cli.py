@@ -273,8 +273,8 @@ def test_bench_config_times_the_sweeps_own_program():
   """`bench agents --config` builds the grid `softdmp sweep` would run (its agents, env, learner
   and robots), with only the chunk's length and the warm-up its own; `bench env --config`
   takes the config's task."""
-  from softdmp_jax.deep.bench import config_setup
-  from softdmp_jax.envs.bench import config_task
+  from softdmp_jax.bench.agents import config_setup
+  from softdmp_jax.bench.env import config_task
   from softdmp_jax.sweeps import prepare
 
   cfgs = [load_config(c, ["learning.seeds=1"]) for c in ("umaze_fast_grid", "tmaze_fast_grid")]
@@ -292,11 +292,11 @@ def test_bench_config_times_the_sweeps_own_program():
   assert "image_size" not in task and "obs_keys" not in task
 
 
-def test_redraw_rebuilds_a_committed_sweep_from_its_files(tmp_path, capsys):
-  """`softdmp redraw` draws a maze sweep's summary and figures again from agents.npz: the
-  committed T-maze run's summary.csv comes back byte for byte, from the finished files and
+def test_redraw_rebuilds_a_sweep_from_its_files(tmaze_sweep, tmp_path, capsys):
+  """`softdmp redraw` draws a maze sweep's summary and figures again from agents.npz: a
+  T-maze sweep's summary.csv comes back byte for byte, from the finished files and
   from an interrupted run's .partial ones alike."""
-  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  committed = tmaze_sweep
   done, partial = tmp_path / "done", tmp_path / "partial"
   for d in (done, partial):
     shutil.copytree(committed, d)
@@ -313,7 +313,7 @@ def test_redraw_rebuilds_a_committed_sweep_from_its_files(tmp_path, capsys):
   assert "from agents.partial.npz" in capsys.readouterr().out
   # the success figure: a panel per best configuration, each seed's own last quarter in its
   # legend as seeds.csv has it
-  from softdmp_jax import report
+  from softdmp_jax.analysis import report
   cfg = json.loads((done / "config.json").read_text())
   with np.load(done / "agents.npz") as f:
     agents = {k: f[k] for k in f.files}
@@ -375,7 +375,7 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
 def test_each_agent_is_judged_on_its_own_last_quarter():
   """own_last_quarter averages the last quarter (at least one) of each agent's own recorded
   episodes, min(count, cap) of them; seeds.csv gives every agent's row, with its seed."""
-  from softdmp_jax.report import own_last_quarter, past_record_warning, per_seed_rows
+  from softdmp_jax.analysis.summaries import own_last_quarter, past_record_warning, per_seed_rows
 
   success = np.array([[0, 0, 0, 0, 1, 1, 1, 1],    # 8 recorded: the last 2
                       [0, 0, 1, 1, 0, 0, 0, 0],    # 3 recorded: the last 1
@@ -404,7 +404,7 @@ def test_each_agent_is_judged_on_its_own_last_quarter():
 def test_a_curve_still_rising_in_its_last_quarter_is_flagged():
   """own_last_quarter_rise: an agent's last eighth of its own episodes against its seventh;
   summary.csv flags a configuration whose seeds' rise has an interval above 0."""
-  from softdmp_jax.report import diagnostics, own_last_quarter_rise
+  from softdmp_jax.analysis.summaries import diagnostics, own_last_quarter_rise
 
   success = np.zeros((3, 16))
   success[0, 14:16] = 1.0                # 16 recorded: episodes 12-13 against 14-15
@@ -433,10 +433,11 @@ def test_a_curve_still_rising_in_its_last_quarter_is_flagged():
   assert summary_of(rising, np.arange(10) + 12)["seeds_past_record"] == 5
 
 
-def test_claims_get_verdicts_with_their_evidence(tmp_path):
+def test_claims_get_verdicts_with_their_evidence(tmaze_sweep, tmp_path):
   """claims.csv: each of the paper's Fig 7 claims gets a verdict per maze from bootstrap
   intervals of per-seed differences, and says why the evidence is provisional."""
-  from softdmp_jax.report import _verdict, compare
+  from softdmp_jax.analysis.claims import _verdict
+  from softdmp_jax.analysis.stats import compare
 
   rng = np.random.default_rng(0)
   low, high = rng.normal(100, 5, 12), rng.normal(200, 5, 12)
@@ -456,7 +457,7 @@ def test_claims_get_verdicts_with_their_evidence(tmp_path):
   assert _verdict(["better", "tie"]) == "inconclusive"
   assert _verdict(["better", "worse"]) == "mixed"
   assert _verdict(["worse", "worse", "tie"], need=2) == "contradicted"
-  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  committed = tmaze_sweep
   shutil.copytree(committed, tmp_path / "tmaze")
   assert cli.main(["redraw", str(tmp_path / "tmaze")]) == 0
   rows = list(csv.DictReader(open(tmp_path / "tmaze" / "claims.csv")))
@@ -485,11 +486,11 @@ def _seed_slice(src: pathlib.Path, dst: pathlib.Path, first: int, seeds: int) ->
   np.savez(dst / "agents.npz", **{k: v.reshape(-1, *v.shape[2:]) for k, v in part.items()})
 
 
-def test_merge_rebuilds_a_grid_from_its_seed_ranges(tmp_path, capsys):
-  """`softdmp merge` of seeds 3..4 and 0..2 of the committed T-maze grid gives back its
+def test_merge_rebuilds_a_grid_from_its_seed_ranges(tmaze_sweep, tmp_path, capsys):
+  """`softdmp merge` of seeds 3..4 and 0..2 of the T-maze grid gives back its
   agents.npz and summary.csv exactly; runs that differ in anything but their seed range,
   ranges that overlap or leave a gap, and unfinished runs are refused with one message."""
-  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  committed = tmaze_sweep
   a, b, out = tmp_path / "a", tmp_path / "b", tmp_path / "merged"
   _seed_slice(committed, a, 0, 3)
   _seed_slice(committed, b, 3, 2)
@@ -546,12 +547,12 @@ def _run_slice(src: pathlib.Path, dst: pathlib.Path, runs: slice) -> None:
         for k in f.files})
 
 
-def test_merge_joins_configurations_over_one_seed_range(tmp_path, capsys):
+def test_merge_joins_configurations_over_one_seed_range(tmaze_sweep, tmp_path, capsys):
   """`softdmp merge` of two sweeps of other configurations over the same seeds (the
-  committed T-maze grid's first 5 configurations and its other 12) gives back its agents,
+  T-maze grid's first 5 configurations and its other 12) gives back its agents,
   summary and claims (the paired comparisons across the two) exactly; other seeds, another
   program or a configuration in both folders are refused with one message."""
-  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  committed = tmaze_sweep
   a, b, out = tmp_path / "a", tmp_path / "b", tmp_path / "merged"
   _run_slice(committed, a, slice(0, 5))
   _run_slice(committed, b, slice(5, None))
@@ -578,7 +579,7 @@ def test_merge_joins_configurations_over_one_seed_range(tmp_path, capsys):
   assert cli.main(["merge", str(a), str(d), "--out", str(tmp_path / "x")]) == 2
   assert "seed ranges 0..4" in capsys.readouterr().err
   # --seeds: seeds 1..3 of each, from a part that records more episodes (a larger
-  # max_episodes keeps the same first episodes): the committed grid's seeds 1..3
+  # max_episodes keeps the same first episodes): the grid's seeds 1..3
   e = tmp_path / "e"
   _run_slice(committed, e, slice(5, None))
   cfg = json.loads((e / "config.json").read_text())
@@ -605,13 +606,13 @@ def test_merge_joins_configurations_over_one_seed_range(tmp_path, capsys):
   assert "as LO..HI" in capsys.readouterr().err
 
 
-def test_merge_joins_one_configurations_seeds_across_other_run_lists(tmp_path, capsys):
+def test_merge_joins_one_configurations_seeds_across_other_run_lists(tmaze_sweep, tmp_path, capsys):
   """A configuration run beside others for seeds 0-2 and alone, under another experiment
   name, for seeds 3-4 is one five-seed configuration: `--run` picks it (and another) out of
-  the committed T-maze grid's slices and the merge gives back those configurations' agents
+  the T-maze grid's slices and the merge gives back those configurations' agents
   and per-seed rows exactly. Without --run the configurations' seed ranges differ, and an
   unknown label is named; each is one message."""
-  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  committed = tmaze_sweep
   full, a, b, ref = (tmp_path / n for n in ("full", "a", "b", "ref"))
   _run_slice(committed, full, slice(0, 5))
   _seed_slice(full, a, 0, 3)  # configurations 0-4, seeds 0-2
@@ -660,12 +661,12 @@ def test_seed_ranges_and_method_selection(capsys):
   assert "first_seed: must be >= 0" in capsys.readouterr().err
 
 
-def test_claims_name_the_methods_a_sweep_left_out():
+def test_claims_name_the_methods_a_sweep_left_out(tmaze_sweep):
   """A sweep of some methods only (--methods) gets claim 1's verdict marked provisional,
   naming the methods it lacks, not a verdict that reads as if DQN and SQL had been run."""
-  from softdmp_jax import report
+  from softdmp_jax.analysis import report
 
-  committed = pathlib.Path(__file__).resolve().parents[1] / "docs" / "results" / "tmaze"
+  committed = tmaze_sweep
   cfg = json.loads((committed / "config.json").read_text())
   seeds = cfg["learning"]["seeds"]
   with np.load(committed / "agents.npz") as f:
@@ -698,7 +699,7 @@ def test_claims_compare_two_configurations_over_the_episodes_both_have():
   later ones: two configurations with the same per-episode record, one with twice the
   episodes, tie on both metrics over the episodes both have. A run stopped before its budget
   gets provisional verdicts that say where it stopped."""
-  from softdmp_jax import report
+  from softdmp_jax.analysis import report
 
   seeds, cap = 10, 200
   rng = np.random.default_rng(1)
@@ -731,7 +732,7 @@ def test_claims_judge_learning_by_each_agents_own_last_quarter():
   """Whether a best method learnt the task (the 80% criterion behind `final`) is read over each
   agent's own last quarter, summary.csv's success_own_last_quarter, not over the episodes every
   seed has: one seed that finishes few episodes does not pull the window back to the start."""
-  from softdmp_jax import report
+  from softdmp_jax.analysis import report
 
   seeds, cap = 10, 200
   learnt = np.repeat((np.arange(cap) >= 100)[None].astype(float), seeds, 0)  # found it at 100

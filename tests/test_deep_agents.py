@@ -150,6 +150,7 @@ def test_config_rejects_bad_values():
 
 # ------------------------------------------------------------ the smoke sweep, end to end
 
+@pytest.mark.slow
 def test_interrupted_sweep_keeps_its_episodes(tmp_path):
   """An interrupt (Ctrl-C or SIGTERM) after the first chunk still writes every agent's
   episodes, the summary and the figures, marked partial."""
@@ -172,6 +173,7 @@ def test_interrupted_sweep_keeps_its_episodes(tmp_path):
   assert json.loads((out / "manifest.partial.json").read_text())["interrupted"] is True
 
 
+@pytest.mark.slow
 def test_sigterm_inside_a_chunk_finishes_it_and_keeps_the_grid(tmp_path):
   """SIGTERM (a scheduler, `timeout`) while a chunk runs: the chunk has donated its input
   state, so the sweep lets it finish, then writes every agent's episodes as partial."""
@@ -213,6 +215,7 @@ def test_module_rewards_per_kind():
     np.testing.assert_array_equal(module_rewards(kind, r), [[5.0, 0, 0], [0, -0.5, 0]])
 
 
+@pytest.mark.slow
 def test_smoke_sweep_outputs(smoke):
   for f in ("config.json", "manifest.json", "summary.csv", "agents.npz", "learning_curves.png",
             "scatter.png", "success.png"):
@@ -225,6 +228,7 @@ def test_smoke_sweep_outputs(smoke):
     assert 0 <= float(r["collision_rate_per_step"]) <= 1
 
 
+@pytest.mark.slow
 def test_smoke_sweep_learning_state(smoke):
   g = np.load(smoke / "agents.npz")
   cfg = load_config("smoke_maze")
@@ -246,6 +250,7 @@ def test_smoke_sweep_learning_state(smoke):
   assert (g["collisions"] <= g["length"]).all()
 
 
+@pytest.mark.slow
 def test_smoke_sweep_diagnostics(smoke):
   """What each module did: every live module trained (sep's negative buffer included), the
   states counted are the steps taken, only MaxPain agents act from pi+, a bump onset is a
@@ -268,6 +273,7 @@ def test_smoke_sweep_diagnostics(smoke):
       assert 0 < float(r["routed_negative_frac"]) < 1
 
 
+@pytest.mark.slow
 def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
   """A sweep killed with SIGKILL after its first checkpoint, then resumed, ends with exactly
   the episodes, losses and buffer counts of the uninterrupted run (the `smoke` fixture)."""
@@ -301,6 +307,7 @@ def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
   assert cli.main(["sweep", "smoke_maze", "--out", str(tmp_path), "--resume"]) == 0
 
 
+@pytest.mark.slow
 def test_a_kept_checkpoint_extends_a_finished_run(tmp_path, smoke, capsys):
   """A finished 400-step sweep that kept its last checkpoint, resumed with the config's 600
   steps, ends with exactly the episodes and buffer counts of the 600-step run (the `smoke`
@@ -355,6 +362,7 @@ def _check_inspect(out, no_checkpoint, capsys):
   assert "no checkpoint" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_smoke_sweep_on_4_devices_equals_1_device(tmp_path, smoke):
   """The grid laid over 4 forced CPU devices (14 agents padded to 16) gives every agent the
   episodes it has on the device count of this process (1 or the cores)."""
@@ -388,6 +396,7 @@ def _wait_for(path, proc, what, timeout=600):
     time.sleep(0.1)
 
 
+@pytest.mark.slow
 def test_2_processes_killed_then_resumed_equal_1_process(tmp_path, smoke):
   """Two CPU processes joined by jax.distributed (localhost coordinator) each train half of
   the grid. Process 1 is killed with SIGKILL after its first checkpoint, process 0 once its
@@ -520,6 +529,7 @@ def test_replay_add_of_several_robots_equals_their_writes_in_turn():
            jnp.ones((robots, 1), bool))
 
 
+@pytest.mark.slow
 def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke):
   """Two maze sweeps run as one batch of agents (`softdmp sweep A B`), interrupted after
   their second chunk (the interrupt saves a checkpoint of exactly that point, beside the

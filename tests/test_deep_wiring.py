@@ -13,7 +13,7 @@ from softdmp_jax import operators as ops
 from softdmp_jax.config import ConfigError, load_config
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, hparams_for, make_train, stack_hparams
-from softdmp_jax.report import untrained_modules
+from softdmp_jax.analysis.summaries import untrained_modules
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.policies import acting_etas, behaviour_probs
 
@@ -43,6 +43,7 @@ def _module(params, m):
   return jax.tree.map(lambda x: x[:, m], params)
 
 
+@pytest.mark.slow
 def test_a_zero_learning_rate_freezes_that_module_only(trainer):
   """alpha- = 0 leaves Q-'s parameters where they started while Q+ moves; alpha+ = 0 the
   reverse (softDMP-one and -sep, 40 steps with updates from step 16)."""
@@ -137,6 +138,7 @@ def test_acting_readings():
   np.testing.assert_allclose(boltz, ops.soft_policy(q[0], 10.0), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_one_buffer_trainer_is_the_two_buffer_one_without_sep(trainer):
   """Without softDMP-sep agents the negative buffers stay empty, so a trainer that does not
   allocate them runs the same agents step for step on half the replay; given a softDMP-sep
@@ -288,6 +290,7 @@ def test_robots_per_agent_feed_one_learner_to_exact_qvi():
   assert 0 < int(state.diag.acted_plus[1]) <= acted[1]
 
 
+@pytest.mark.slow
 def test_updates_per_step_give_each_transition_its_update():
   """`learning.updates_per_step`: with 4 robots and 4 updates a step the learner gets the
   paper's one update per transition, and reaches exact soft QVI in a quarter of the control

@@ -178,6 +178,7 @@ def test_mjx_matches_c_engine_with_wall_contacts(env, reset, step):
   assert np.mean(np.asarray(touched) == ref_contact) > 0.97
 
 
+@pytest.mark.slow
 def test_fast_solver_keeps_the_trajectory(env, reset, step):
   """The maze's solver defaults (MazeOptions: 8 iterations, 5 line-search steps, tolerance
   1e-6, 4 contacts) give MJX the wall-pressing trajectory of MuJoCo's own settings, in MJX,
@@ -198,16 +199,18 @@ def test_fast_solver_keeps_the_trajectory(env, reset, step):
   np.testing.assert_array_equal(touched, np.asarray(ref.info["collision"]))
 
 
+@pytest.mark.slow
 def test_fixed_trip_solver_loop_keeps_the_trajectory(env):
   """solver_loop="fixed" (envs.fixed_trips) runs MJX's own solver iterations as a masked scan
-  of `iterations` trips: on the wall-pressing path it gives the while loop's poses and the
-  same contacts at every step, and MJX's solve still has the one while loop it replaces."""
+  of `iterations` trips, here with the line search unrolled (ls_unroll): on the wall-pressing
+  path it gives the while loop's poses and the same contacts at every step, and MJX's solve
+  still has the one while loop it replaces."""
   from softdmp_jax.envs.fixed_trips import solve_while_loops
   import mujoco.mjx as mjx
 
   fixed = make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
                    start_noise_xy=0.0, start_noise_heading=0.0, max_episode_steps=2000,
-                   **SOLVERS["fixed"])
+                   **SOLVERS["fixed_unroll"])
   data = mjx.forward(env.mjx_model, mjx.make_data(env.mjx_model))
   assert solve_while_loops(env.mjx_model, data) == 1
   rng = np.random.default_rng(0)
@@ -293,7 +296,7 @@ def test_scripted_path_reaches_goal(env, reset, step):
   driven = int(state.info["episode_metrics"]["episode_length"])
   assert driven > 200
   # the shortest collision-free path is a lower bound of any driven one (turns not counted)
-  from softdmp_jax.envs.bench import task_horizon
+  from softdmp_jax.bench.env import task_horizon
   bound = task_horizon("umaze")["steps"]
   assert 200 < bound <= driven, (bound, driven)
   assert bool(state.info["episode_metrics"]["success"])
@@ -302,6 +305,7 @@ def test_scripted_path_reaches_goal(env, reset, step):
   np.testing.assert_allclose(np.asarray(state.data.qpos[:2]), env.layout.start, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_vmap_equals_loop_truncation_and_shapes():
   env = make_env("tmaze", image_size=(8, 10), obs_keys=("lidar", "image", "pose", "goal"),
                  max_episode_steps=4, lidar_noise=0.01)
@@ -328,6 +332,7 @@ def test_vmap_equals_loop_truncation_and_shapes():
   assert batch.reward.dtype == jnp.float32 and batch.done.dtype == jnp.bool_
 
 
+@pytest.mark.slow
 def test_several_mazes_in_one_env_equal_each_alone():
   """One env of two mazes (walls padded to one count, geometry picked per robot) steps each
   robot as that maze's own env does, wall contacts included; the padding walls are out of

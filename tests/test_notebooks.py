@@ -8,6 +8,7 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 def test_notebook_runs(path, monkeypatch):
   monkeypatch.setenv("SOFTDMP_NOTEBOOK_SMALL", "1")
@@ -21,11 +22,17 @@ def test_notebook_runs(path, monkeypatch):
 
 
 def test_readme_python_example_runs():
-  """The README's first Python example (top-level names only) runs as printed."""
+  """The README's Python examples (top-level names only) run as printed, in order, in one
+  namespace: the operators and QVI, then deep agents on gymnax's Catch."""
   readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
-  block = readme.split("```python\n", 1)[1].split("```", 1)[0]
-  assert "import softdmp_jax as sd" in block and "from softdmp_jax." not in block
-  exec(compile(block, "README.md", "exec"), {})
+  blocks = [b.split("```", 1)[0] for b in readme.split("```python\n")[1:]]
+  assert len(blocks) == 2
+  assert "import softdmp_jax as sd" in blocks[0]
+  namespace = {}
+  for block in blocks:
+    assert "from softdmp_jax." not in block
+    exec(compile(block, "README.md", "exec"), namespace)
+  assert namespace["state"].episodes.success.shape[0] == 8
 
 
 def test_top_level_api_and_quiet_import():
@@ -37,3 +44,11 @@ def test_top_level_api_and_quiet_import():
   out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
   assert out.stdout.split() == ["24", "76"]
   assert "Failed to import" not in out.stdout + out.stderr
+
+
+def test_readme_speed_table_is_the_benchmarks():
+  """The README's Speed table is the one rendered from docs/bench/ (bench.speed_table)."""
+  from softdmp_jax.bench.speed_table import table
+
+  readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+  assert table() in readme

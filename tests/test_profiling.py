@@ -2,7 +2,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from softdmp_jax import profiling
+from softdmp_jax.bench import profiling
 
 
 def test_trace_returns_the_result_and_a_readable_trace(tmp_path):

@@ -44,6 +44,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, NamedTuple
 
+import flax.linen as nn
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -52,7 +53,8 @@ import optax
 
 from softdmp_jax import operators as ops
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.networks import CONVS, FusionQNet, resolve_conv
+from softdmp_jax.deep.networks import CONVS, default_network
+from softdmp_jax.envs.base import EnvContractError, check_env
 from softdmp_jax.options import (check_fields, each, nonneg_int, one_of, option, positive,
                                  positive_int, require)
 from softdmp_jax.episodes import file_episodes
@@ -200,7 +202,7 @@ class DeepTrainer(NamedTuple):
   init: Callable
   chunk: Callable
   train: Callable
-  network: FusionQNet
+  network: nn.Module
   act: Callable  # one agent's control step (unbatched); timed apart by `bench agents`
   learn: Callable  # one agent's minibatch update (unbatched)
 
@@ -265,25 +267,34 @@ def _refuse_separate_buffers(learner):
                      "separate_buffers=True))")
 
 
+def _lidar_scale(env, obs) -> float:
+  """The range a lidar observation is divided by: the env's sensor maximum."""
+  if "lidar" not in obs:
+    return 1.0
+  if not hasattr(env, "lidar_max"):
+    raise EnvContractError(f"{type(env).__name__} has a 'lidar' observation but no lidar_max "
+                           "(the sensor's range, which the network divides by)")
+  return float(env.lidar_max)
+
+
 def make_train(env, config: DeepConfig, network=None,
                separate_buffers: bool = True) -> DeepTrainer:
   """Build the training functions on one env (PureJaxRL style).
 
-  `env` must be made with final_obs=True (the transition's s' at an episode end is the
-  state the action reached, not the next episode's start). network: a flax module from one
-  observation to Q [num_actions]; default the paper's camera + lidar FusionQNet (config's
-  conv_features, hidden, conv). Any other, such as `envs.grid_env.OneHotLinearQ` on a grid
+  `env`: any env that keeps the contract of `envs.base` (checked first), with final_obs on
+  (the transition's s' at an episode end is the state the action reached, not the next
+  episode's start). network: a flax module from one observation to Q [num_actions];
+  default `networks.default_network`: the paper's camera + lidar FusionQNet (config's
+  conv_features, hidden, conv) on a robot's observation, an MLP on a flat one. Any other, such as `envs.grid_env.OneHotLinearQ` on a grid
   world, trains the same way. separate_buffers: give every agent softDMP-sep's negative
   buffer beside its shared or positive one; False halves the replay of a batch without
   softDMP-sep agents (every other learner writes only buffer 0), and `init` then refuses a
   softDMP-sep agent with an error instead of routing its transitions nowhere.
   """
-  if not env.options.final_obs:
-    raise ValueError("make_train needs an env made with final_obs=True")
-  net = network if network is not None else FusionQNet(
-      num_actions=env.num_actions, lidar_scale=env.options.lidar_max,
-      conv_features=tuple(config.conv_features), hidden=config.hidden,
-      conv=resolve_conv(config.conv))
+  state = check_env(env)  # before anything compiles: one message naming what is missing
+  net = network if network is not None else default_network(
+      state.obs, env.num_actions, lidar_scale=_lidar_scale(env, state.obs),
+      conv_features=config.conv_features, hidden=config.hidden, conv=config.conv)
   direction = {"sgd": optax.identity, "adam": optax.scale_by_adam,
                "rmsprop": optax.scale_by_rms}[config.optimizer]()
   tx = optax.chain(optax.clip_by_global_norm(config.max_grad_norm), direction)

@@ -97,3 +97,33 @@ class FusionQNet(nn.Module):
       raise ValueError("FusionQNet needs an 'image' or a 'lidar' observation")
     h = nn.relu(nn.Dense(self.hidden)(jnp.concatenate(parts, axis=-1)))
     return nn.Dense(self.num_actions)(h)
+
+
+class MLPQ(nn.Module):
+  """obs {key: [..., D]} (a flat vector, such as a gymnax adapter's "obs") -> Q [...,
+  num_actions]: dense layers of `hidden` units with ReLU."""
+
+  num_actions: int
+  hidden: Sequence[int] = (256,)
+  key: str = "obs"
+
+  @nn.compact
+  def __call__(self, obs: dict) -> jax.Array:
+    x = obs[self.key].astype(jnp.float32)
+    for width in self.hidden:
+      x = nn.relu(nn.Dense(width)(x))
+    return nn.Dense(self.num_actions)(x)
+
+
+def default_network(obs: dict, num_actions: int, *, lidar_scale: float, conv_features,
+                    hidden: int, conv: str) -> nn.Module:
+  """The Q-network for an observation's keys: the fusion network for a camera and/or lidar
+  (the paper's robot), an MLP for a flat vector ("obs")."""
+  if "image" in obs or "lidar" in obs:
+    return FusionQNet(num_actions=num_actions, lidar_scale=lidar_scale,
+                      conv_features=tuple(conv_features), hidden=hidden,
+                      conv=resolve_conv(conv))
+  if "obs" in obs:
+    return MLPQ(num_actions=num_actions, hidden=(hidden,))
+  raise ValueError(f"no default network for observation keys {sorted(obs)}: pass "
+                   "make_train(..., network=...)")

@@ -9,7 +9,8 @@ batch costs little more than one maze's, and each sweep still gets its own resul
 When it finishes, or is interrupted (Ctrl-C, or SIGTERM from a batch scheduler or `timeout`;
 the running chunk finishes first), every agent's episodes so far go to
 agents.npz (agents.partial.npz if interrupted) and the summary and figures are drawn from
-them (softdmp_jax.report), so an interrupted run still shows what it learned.
+them (softdmp_jax.analysis.report, called by sweeps.execute), so an interrupted run still shows
+what it learned.
 
 The stages (softdmp_jax.sweeps): the plan has checked the configs and loaded the layouts;
 `build_grid` lays the agents out in one batch, `_train` trains them (or this process's
@@ -33,18 +34,22 @@ from softdmp_jax.config import deep_config, maze_options
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import (DeepHParams, hparams_for, make_train,
                                    needs_separate_buffers, stack_hparams)
+from softdmp_jax.envs.base import Env
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.interrupts import StopAfterChunk
-from softdmp_jax.parallel import batch_mesh, compile_sharded, pad_batch, sharded
+from softdmp_jax.parallel import batch_mesh, check_fits, compile_sharded, pad_batch, sharded
 from softdmp_jax.policies import is_maxpain
 from softdmp_jax.random import sweep_seed_keys
-from softdmp_jax.report import DIAG_FIELDS, EPISODE_FIELDS, draw_report
+from softdmp_jax.results import AGENT_FIELDS, DIAG_FIELDS, EPISODE_FIELDS
 from softdmp_jax.results import ResultsFolder
 
 def build_env(env_cfg: dict, mazes=None):
   """The env of a config's [env] section, with the transition's final observation on;
   `mazes` (names, or the MazeLayouts a plan has loaded) makes one env of them instead of
-  [env].maze."""
+  [env].maze. An adapter's env that the plan has built (an env_learning sweep) is used
+  as it is."""
+  if mazes is not None and len(mazes) == 1 and isinstance(mazes[0], Env):
+    return mazes[0]
   return make_env(env_cfg["maze"] if mazes is None else mazes, **maze_options(env_cfg))
 
 
@@ -69,9 +74,6 @@ def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) ->
         behaviour=run.get("behaviour") or learning["behaviour"], tau0=learning["tau0"],
         tau_k=learning["tau_k"]))
   return stack_hparams(hps)
-
-
-AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS + DIAG_FIELDS
 
 
 def _per_buffer(added):
@@ -133,7 +135,7 @@ def build_grid(cfgs: list[dict], layouts: list, log=print) -> Grid:
     labels.append(np.repeat([r["label"] for r in runs], seeds))
     parts.append(slice(offset, offset + len(labels[-1])))
     offset += len(labels[-1])
-    log(f"maze learning on {layouts[i].name}: {len(runs)} configurations x {seeds} seeds = "
+    log(f"learning on {layouts[i].name}: {len(runs)} configurations x {seeds} seeds = "
         f"{len(labels[-1])} agents")
   if len(cfgs) > 1:
     log(f"  the {len(cfgs)} mazes run as one batch of {offset} agents")
@@ -164,9 +166,12 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   # the chunk updates the grid's state in place: a maze grid's replay is about 11 GB
   init, chunk = sharded(trainer.init), sharded(trainer.chunk, donate=(0,))
   t = time.perf_counter()
+  abstract = jax.eval_shape(init.mapped, keys, hp)
+  check_fits(abstract, n_dev, f"a grid of {n} agents x {dcfg.robots} robots",
+             "learning.buffer_size, learning.seeds or learning.robots")
   with ThreadPoolExecutor(2) as pool:  # XLA compiles on host threads: overlap the two
     init_c = pool.submit(compile_sharded, init, keys, hp)
-    chunk_c = pool.submit(compile_sharded, chunk, jax.eval_shape(init.mapped, keys, hp), hp)
+    chunk_c = pool.submit(compile_sharded, chunk, abstract, hp)
     init_c, chunk_c = init_c.result(), chunk_c.result()
   compile_s = time.perf_counter() - t
   t = time.perf_counter()
@@ -267,8 +272,9 @@ def run_maze_learning(cfgs, layouts, folders: list[ResultsFolder], work: Results
                       *, progress: bool = True, log=print, resume: bool = False):
   """Train the grids of `cfgs` (one, or several that config.joint_problem accepts) as one
   batch of agents and write each config's report to its folder; `work` holds the shared
-  checkpoints and shards (the folder itself for one config). Returns (one manifest extra
-  per config, or None on processes other than 0; whether the run was interrupted)."""
+  checkpoints and shards (the folder itself for one config). Returns (each config's agent
+  arrays, results.AGENT_FIELDS, or None on processes other than 0; the timing; whether the
+  run was interrupted); sweeps.execute writes and reports them."""
   procs, me = jax.process_count(), jax.process_index()
   if procs > 1 and cfgs[0]["learning"]["keep_checkpoint"]:
     raise CheckpointError("learning.keep_checkpoint keeps the checkpoint of a one-process run; "
@@ -292,38 +298,18 @@ def run_maze_learning(cfgs, layouts, folders: list[ResultsFolder], work: Results
         results.save_npz(mine / "agents.partial.npz", **agents)
         log(f"  process {me} interrupted at step {timing['steps_done']}; resume every "
             f"process with --resume (newest checkpoint: chunk {timing['newest_checkpoint']})")
-        return None, True
+        return None, timing, True
       results.save_npz(mine / "agents.npz", **agents)
       results.save_json(mine / "config.json", grid.identity)
       results.save_json(finished, timing)
       mine.clear_work()
     distributed.barrier(f"softdmp-{grid.name}-shards")
     if me != 0:
-      return None, False
+      return None, None, False
     agents, timing = _load_shards(work, procs)
     interrupted = False
     log(f"  merged the {procs} processes' shards: {timing['agents']} agents")
   if len(cfgs) > 1:
     timing = {**timing, "joint": [c["experiment"]["name"] for c in cfgs]}
-  extras = [_report(c, layouts[i], folders[i], {k: v[grid.parts[i]] for k, v in agents.items()},
-                    timing, interrupted, log) for i, c in enumerate(cfgs)]
-  return extras, interrupted
-
-
-def _report(cfg, layout, folder: ResultsFolder, agents, timing, interrupted, log) -> dict:
-  """agents.npz, summary.csv and the figures from every agent's episodes."""
-  agents_name = f"agents{folder.stem(interrupted)}.npz"
-  results.save_npz(folder / agents_name, **agents)
-  best, figures = draw_report(cfg, layout, folder.path, agents, timing["steps_done"],
-                              interrupted, log)
-  log(f"  wrote {folder.path}/ (summary.csv, {', '.join([agents_name, *figures])})")
-  extra = {"agent_steps": timing["agents"] * timing["steps_done"], "timing": timing,
-           "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
-           "figures": figures}
-  if interrupted:
-    folder.save_partial_manifest(extra)
-    log(f"  resume with: softdmp sweep ... --resume (newest checkpoint: chunk "
-        f"{timing['newest_checkpoint']})")
-  return extra
-
-
+  return [{k: v[grid.parts[i]] for k, v in agents.items()} for i in range(len(cfgs))], \
+      timing, interrupted

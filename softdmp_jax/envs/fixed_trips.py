@@ -20,6 +20,7 @@ many while loops one solve traces, so a test notices if MJX's solver changes sha
 from __future__ import annotations
 
 import contextlib
+import functools
 import types
 
 import jax
@@ -39,7 +40,7 @@ def masked_scan_loop(cond_fun, body_fun, init_val, trips: int):
 
 
 class _Lax(types.SimpleNamespace):
-  def __getattr__(self, name):  # everything but while_loop is jax.lax's own
+  def __getattr__(self, name):  # everything but the names given is jax.lax's own
     return getattr(jax.lax, name)
 
 
@@ -49,11 +50,20 @@ class _Jax(types.SimpleNamespace):
 
 
 @contextlib.contextmanager
-def fixed_trips(trips: int):
-  """While tracing inside this block, MJX's solver loop runs exactly `trips` masked trips."""
-  if trips < 1:
+def fixed_trips(trips: int | None, ls_unroll: int = 1):
+  """While tracing inside this block, MJX's solver loop runs exactly `trips` masked trips
+  (None: its own while loop), and its line search, a `lax.scan` over `lax.cond` of
+  ls_iterations trips, is unrolled `ls_unroll` trips per rolled iteration. On a GPU each trip
+  of a rolled scan is a few small kernels plus copies of its carry, once per Newton
+  iteration and substep (docs/performance.md); unrolled trips are one straight run of code."""
+  if trips is not None and trips < 1:
     raise ValueError(f"trips must be >= 1, got {trips}")
-  lax = _Lax(while_loop=lambda c, b, x: masked_scan_loop(c, b, x, trips))
+  if ls_unroll < 1:
+    raise ValueError(f"ls_unroll must be >= 1, got {ls_unroll}")
+  lax = _Lax(
+      while_loop=(jax.lax.while_loop if trips is None else
+                  lambda c, b, x: masked_scan_loop(c, b, x, trips)),
+      scan=functools.partial(jax.lax.scan, unroll=ls_unroll))
   saved = _mjx_solver.jax
   _mjx_solver.jax = _Jax(lax=lax)
   try:

@@ -2,8 +2,8 @@
 observations, so that the deep agents (`deep.agent.make_train`) can be checked against exact
 QVI and the tabular learner on a task whose answer is known (tests/test_deep_wiring.py).
 
-It has the maze env's interface and state (`maze_env.State`, with the MDP state index as its
-`data`; `reset(key, maze)`, `step(state, action)`, auto-reset by `where`, `info["final_obs"]`,
+It keeps the learner's env contract (`envs.base`: `State` with the MDP state index as its
+`data`; `reset(key, variant)`, `step(state, action)`, auto-reset by `where`, `info["final_obs"]`,
 `info["collision"]` and the episode metrics), with a bump (a negative reward) in the role of
 a wall contact.
 """
@@ -15,7 +15,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from softdmp_jax.envs.maze_env import State, zero_metrics
+from softdmp_jax.envs.base import Env, State, zero_metrics
 from softdmp_jax.tabular.mdp import TabularMDP
 
 
@@ -27,7 +27,7 @@ class GridOptions:
   final_obs: bool = True
 
 
-class GridEnv:
+class GridEnv(Env):
   """A deterministic TabularMDP (`next_state` set) as an env: observation {"state": one-hot
   [S]}; an episode ends in an absorbing state (done) or after max_episode_steps (truncated,
   which bootstraps); every episode starts at `mdp.start`."""

@@ -31,6 +31,7 @@ for _line in _probe.getvalue().splitlines():
     print(_line)
 
 from softdmp_jax.envs import sensors
+from softdmp_jax.envs.base import Env, State, zero_metrics
 from softdmp_jax.envs.fixed_trips import fixed_trips
 from softdmp_jax.options import (check_fields, each, finite, in_range, nonneg, nonneg_int, one_of,
                                  option, positive, positive_int, require)
@@ -74,6 +75,9 @@ class MazeOptions:
   max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
                              nonneg_int)
   substep_unroll: int = option(1, "lax.scan unroll of the physics substeps", positive_int)
+  ls_unroll: int = option(0, "lax.scan unroll of the solver's line search, trips per rolled "
+                          "iteration (0: auto, its whole cap on a GPU, where it halves the "
+                          "fast task's step, and 1 elsewhere; envs.fixed_trips)", nonneg_int)
   n_beams: int = option(24, "lidar beams over 360 degrees (the LDS-01 has 360)",
                         in_range(1, 3600))
   lidar_min: float = option(0.12, "lidar's minimum range (m)", nonneg)
@@ -113,25 +117,6 @@ class MazeOptions:
 
 
 @flax.struct.dataclass
-class State:
-  """data: the simulator's state (the mjx.Data; envs.grid_env keeps its MDP state index
-  here); obs: dict of observations; reward, done (reached the goal: absorbing),
-  truncated (hit max_episode_steps) of the last step; metrics: the current episode so far
-  (episode_length, collisions, success; zeros after an auto-reset); info: collision (this
-  step touched a wall), key, maze (the layout's index), episode_metrics (the episode the
-  last step belonged to, so its final values on the step that ends it), final_obs (if
-  enabled)."""
-
-  data: mjx.Data | jax.Array
-  obs: dict
-  reward: jax.Array
-  done: jax.Array
-  truncated: jax.Array
-  metrics: dict
-  info: dict
-
-
-@flax.struct.dataclass
 class MazeGeometry:
   """One robot's maze, chosen once per reset and step (`MazeEnv.geometry`) and passed to
   the pure pieces: the MJX model with that maze's walls, the sensors' scene (walls, goal)
@@ -159,13 +144,7 @@ def _stacked_differences(models) -> dict:
   return out
 
 
-def zero_metrics() -> dict:
-  """An episode's metrics before its first step."""
-  return {"episode_length": jnp.asarray(0, jnp.int32), "collisions": jnp.asarray(0, jnp.int32),
-          "success": jnp.asarray(False)}
-
-
-class MazeEnv:
+class MazeEnv(Env):
   """A maze with one robot; see `make_env`. Built from several layouts, it is one env whose
   every robot lives in one of them: `reset(key, maze)` picks the layout by index, and one
   vmapped program steps robots of all the mazes together (the walls are padded to one count,
@@ -223,6 +202,14 @@ class MazeEnv:
   @property
   def num_mazes(self) -> int:
     return len(self.layouts)
+
+  @property
+  def final_obs(self) -> bool:
+    return self.options.final_obs
+
+  @property
+  def lidar_max(self) -> float:
+    return self.options.lidar_max
 
   def geometry(self, maze=0) -> MazeGeometry:
     """The geometry of maze index `maze` (an int, traced or not): the shared MJX model with
@@ -300,8 +287,10 @@ class MazeEnv:
     action's (v, omega). Returns (data, touched): touched if the chassis met a wall at any
     substep."""
     v, w = self._actions[action, 0], self._actions[action, 1]
-    solver_loop = (fixed_trips(self.options.iterations) if self.options.solver_loop == "fixed"
-                   else contextlib.nullcontext())
+    o = self.options
+    unroll = o.ls_unroll or (o.ls_iterations if jax.default_backend() == "gpu" else 1)
+    solver_loop = (fixed_trips(o.iterations if o.solver_loop == "fixed" else None, unroll)
+                   if o.solver_loop == "fixed" or unroll > 1 else contextlib.nullcontext())
 
     def substep(d, _):
       th = d.qpos[2]

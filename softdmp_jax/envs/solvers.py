@@ -16,4 +16,9 @@ SOLVERS = {
     "fixed": dict(solver_loop="fixed"),
     "cg": dict(solver="cg"),
     "cg_fixed": dict(solver="cg", solver_loop="fixed"),
+    # the line search rolled (one trip per iteration, the default on CPUs), unrolled by 20
+    # trips (the fast task's whole cap), and unrolled inside the fixed loop
+    "rolled": dict(ls_unroll=1),
+    "unroll": dict(ls_unroll=20),
+    "fixed_unroll": dict(solver_loop="fixed", ls_unroll=20),
 }

@@ -20,13 +20,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from softdmp_jax import profiling, results
+from softdmp_jax import results
+from softdmp_jax.bench import profiling
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import (DeepConfig, DeepHParams, hparams_for, make_train,
                                    needs_separate_buffers, stack_hparams)
 from softdmp_jax.deep.networks import resolve_conv
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.envs.solvers import SOLVERS
+from softdmp_jax.parallel import check_fits
 
 GAZEBO_STEP_S = 0.2
 
@@ -119,6 +121,8 @@ def measure(setup: Setup) -> tuple[dict, Prepared]:
   env, cfg, hp, keys = setup.env, setup.cfg, setup.hp, setup.keys
   agents, steps = len(keys), cfg.chunk_steps
   trainer = make_train(env, cfg, separate_buffers=needs_separate_buffers(hp.learner))
+  check_fits(jax.eval_shape(trainer.init, keys, hp), 1, f"{agents} agents x {cfg.robots} robots",
+             "--agents or the buffer size (--set learning.buffer_size=...)")
   t = time.perf_counter()
   state = jax.jit(trainer.init)(keys, hp)
   jax.block_until_ready(state.t)
@@ -136,7 +140,8 @@ def measure(setup: Setup) -> tuple[dict, Prepared]:
   o = env.options
   row = {**setup.info, "agents": agents, "steps": steps, "buffer_size": cfg.buffer_size,
          "conv": resolve_conv(cfg.conv), "ls_iterations": o.ls_iterations,
-         "iterations": o.iterations, "tolerance": o.tolerance,
+         "iterations": o.iterations, "tolerance": o.tolerance, "solver_loop": o.solver_loop,
+         "ls_unroll": o.ls_unroll, "physics_solver": o.solver,
          "max_contacts": o.max_contacts, "timestep": o.timestep, "substeps": o.substeps,
          "robots": cfg.robots,
          "init_s": init_s, "compile_s": compile_s,
@@ -253,6 +258,7 @@ def main(args, plan=None) -> int:
     print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: "
           f"{maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} "
           f"beams, buffers of {buffer_size}")
+  grid_steps = args.grid_steps or (plan.cfgs[0]["learning"]["n_steps"] if plan else 100_000)
   rows, first = [], None
   # the first variant is the one reported; the others are baselines, each with its ratio
   for variant in variants:
@@ -261,8 +267,8 @@ def main(args, plan=None) -> int:
       first = prepared
     del prepared
     agents = r["agents"]
-    grid_s = r["compile_s"] + r["init_s"] + args.grid_steps * r["step_ms"] / 1e3
-    r["grid_steps"], r["grid_wall_s_est"] = args.grid_steps, grid_s
+    grid_s = r["compile_s"] + r["init_s"] + grid_steps * r["step_ms"] / 1e3
+    r["grid_steps"], r["grid_wall_s_est"] = grid_steps, grid_s
     ratio = (f"; {rows[0]['agent_steps_per_s'] / r['agent_steps_per_s']:.2f}x the time of "
              f"{_variant(rows[0])}") if rows else ""
     print(f"  {_variant(r)}: {r['agent_steps_per_s']:.0f} agent-steps/s "
@@ -270,8 +276,8 @@ def main(args, plan=None) -> int:
           f"Gazebo robot; {r['robot_steps_per_s']:.0f} robot-steps/s), compile "
           f"{r['compile_s']:.1f} s, replay "
           f"{r['replay_bytes_per_agent'] / 1e6:.1f} MB/agent{ratio}", flush=True)
-    print(f"  a grid of {agents} agents x {args.grid_steps} steps: about {grid_s / 60:.1f} min",
-          flush=True)
+    print(f"  a grid of {agents} agents x {grid_steps} steps: about {grid_s / 60:.1f} min "
+          f"({grid_s / 3600:.2f} device hours on this card)", flush=True)
     rows.append(r)
   report = {"date": f"{started:%Y-%m-%d}", "device": info, "rows": rows}
   if args.breakdown:

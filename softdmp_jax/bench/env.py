@@ -8,7 +8,6 @@ The paper's simulator is real-time Gazebo: about 5 control steps per second per 
 from __future__ import annotations
 
 import datetime as dt
-import math
 import pathlib
 import time
 
@@ -174,6 +173,9 @@ def main(args, cfg: dict | None = None) -> int:
       for b in batches:
         r = measure(env, b, steps)
         r["sensors"], r["solver"] = sensors_name, solver
+        r["physics"] = {k: getattr(env.options, k) for k in (
+            "solver", "solver_loop", "iterations", "ls_iterations", "ls_unroll", "tolerance",
+            "max_contacts", "timestep")}
         base = next((x for x in rows if x["sensors"] == sensors_name and x["batch"] == b), None)
         if base is not None:
           r["vs_first_solver"] = r["env_steps_per_s"] / base["env_steps_per_s"]

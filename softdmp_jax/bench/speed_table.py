@@ -1,0 +1,79 @@
+"""The README's Speed table, rendered from the benchmark JSONs in docs/bench/.
+
+`python -m softdmp_jax.bench.speed_table` prints it; a test checks that the README holds
+exactly this table, so the README's numbers are always the committed benchmarks'. Each row
+names its JSON, the card it ran on and the baseline it is compared with in the same run.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+
+BENCH_DIR = pathlib.Path(__file__).resolve().parents[2] / "docs" / "bench"
+
+
+def _load(name: str) -> dict:
+  return json.loads((BENCH_DIR / name).read_text())
+
+
+def _row(rows: list[dict], **match) -> dict:
+  found = [r for r in rows if all(r.get(k) == v for k, v in match.items())]
+  if len(found) != 1:
+    raise ValueError(f"expected one row with {match}, found {len(found)}")
+  return found[0]
+
+
+def _device(d: dict) -> str:
+  kind = d["device"]["kind"]
+  return "2-core CPU" if d["device"]["platform"] == "cpu" else kind.replace("NVIDIA ", "")
+
+
+def rows() -> list[tuple[str, str, str, str]]:
+  """(benchmark, result, baseline in the same run, source) per row."""
+  out = []
+  tab = _load("tabular_cpu.json")
+  q = tab["qvi"]
+  out.append((f"soft QVI, 1x21 chain, {q['n_etas']:,} etas in one call",
+              f"{q['all_devices']['run_s'] * 1e3:.1f} ms ({_device(tab)}, "
+              f"{q['all_devices']['speedup_vs_numpy']:.0f}x)",
+              f"{q['numpy']['loop_s']:.1f} s, float64 NumPy loop", "tabular_cpu.json"))
+  for r in tab["learning"]:
+    out.append((f"tabular {r['method']}, {r['agents']:,} agents on the 9x9 grid",
+                f"{r['all_devices']['agent_steps_per_s'] / 1e6:.1f} M agent-steps/s "
+                f"({_device(tab)}, {r['all_devices']['speedup_vs_numpy']:.0f}x)",
+                f"{r['numpy']['agent_steps_per_s'] / 1e3:.1f} k agent-steps/s, Python loop",
+                "tabular_cpu.json"))
+  env = _load("env_gpu_h100_unroll.json")
+  for sensors in ("lidar", "lidar+camera32"):
+    new = _row(env["rows"], sensors=sensors, solver="unroll")
+    old = _row(env["rows"], sensors=sensors, solver="default")
+    out.append((f"MJX maze, {sensors.replace('camera32', '32x32 camera')}, batch "
+                f"{new['batch']:,}",
+                f"{new['env_steps_per_s'] / 1e6:.2f} M env-steps/s ({_device(env)})",
+                f"{old['env_steps_per_s'] / 1e6:.2f} M with the line search rolled; "
+                "Gazebo: 5 per robot", "env_gpu_h100_unroll.json"))
+  paper = _load("agents_gpu_h100_255_solver_loop.json")
+  r = _row(paper["rows"], solver="default")
+  out.append((f"deep agents, the paper's configuration, {r['agents']} agents (camera + lidar, "
+              "replay, one update a step)",
+              f"{r['step_ms']:.1f} ms per batched step ({_device(paper)}, line search rolled)",
+              "", "agents_gpu_h100_255_solver_loop.json"))
+  fast = _load("agents_gpu_h100_fast_grid_unroll.json")
+  new, old = _row(fast["rows"], solver="unroll"), _row(fast["rows"], solver="default")
+  out.append((f"deep agents, the fast task's U-maze grid, {new['agents']} agents x "
+              f"{new['robots']} robots",
+              f"{new['step_ms']:.1f} ms per batched step ({_device(fast)})",
+              f"{old['step_ms']:.1f} ms with the line search rolled "
+              f"({new['step_ms'] / old['step_ms']:.2f}x the time)",
+              "agents_gpu_h100_fast_grid_unroll.json"))
+  return out
+
+
+def table() -> str:
+  lines = ["| benchmark | result | baseline (same run) | docs/bench/ |", "|---|---|---|---|"]
+  lines += [f"| {a} | {b} | {c} | `{d}` |" for a, b, c, d in rows()]
+  return "\n".join(lines)
+
+
+if __name__ == "__main__":
+  print(table())

@@ -1,0 +1,78 @@
+"""Shared fixtures, and the speed marker.
+
+`slow` marks the subprocess (kill / resume / multi-process), forced multi-device and
+notebook tests, and those whose programs take more than about 30 s to compile on 2 CPU cores
+(the smoke maze sweep, several-maze and fixed-loop physics, the learner's longer wiring
+checks): `pytest -m "not slow"` is the edit loop, the whole suite is what CI runs.
+Results folders are generated here in a temporary directory, never read from docs/results/.
+"""
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+import pytest
+
+from softdmp_jax import results
+from softdmp_jax.analysis import report
+from softdmp_jax.config import load_config
+from softdmp_jax.policies import is_maxpain
+
+
+def synthetic_agents(cfg: dict, rng: np.random.Generator) -> dict:
+  """Every agent of a maze sweep's grid (run x seed, as a sweep lays them out) with episodes
+  drawn from a learning-curve model: lengths and wall contacts fall and the goal is found
+  more often as episodes go on, each configuration at its own level, and SQL at eta = 0 (a
+  random walk) longer and in contact more, as the paper reports. The arrays have the names,
+  shapes and types a sweep writes (results.EPISODE_FIELDS, DIAG_FIELDS)."""
+  seeds, cap = cfg["learning"]["seeds"], cfg["learning"]["max_episodes"]
+  n_steps = cfg["learning"]["n_steps"]
+  out = {k: [] for k in ("labels", "steps", "loss", "replay_added", *results.EPISODE_FIELDS,
+                         *results.DIAG_FIELDS)}
+  e = np.arange(cap)
+  for run in cfg["run"]:
+    random_walk = run["method"] == "sql" and run["eta"] == 0.0
+    level = 2.0 if random_walk else rng.uniform(0.8, 1.2)
+    sep = run["method"] == "softdmp_sep"
+    for _ in range(seeds):
+      count = int(rng.integers(cap // 2, cap))
+      shape = (0.3 + 0.7 * np.exp(-e / (cap / 6))) * level
+      length = np.maximum(1, 150 * shape + rng.normal(0, 10, cap)).astype(np.int32)
+      collisions = rng.poisson(10 * shape).astype(np.int32)
+      success = rng.random(cap) < np.clip(1.2 - shape, 0.0, 1.0)
+      live = e < count
+      out["labels"].append(run["label"])
+      out["steps"].append(n_steps)
+      out["loss"].append(rng.uniform(0, 1, 2).astype(np.float32))
+      out["replay_added"].append(np.array([n_steps // 2, n_steps // 2] if sep else
+                                          [n_steps, 0], np.int32))
+      out["length"].append(np.where(live, length, 0))
+      out["collisions"].append(np.where(live, collisions, 0))
+      out["ret"].append(np.where(live, 5.0 * success - 0.5 * collisions, 0).astype(np.float32))
+      out["success"].append(live & success)
+      out["bumps"].append(np.where(live, collisions // 2, 0))
+      out["count"].append(count)
+      maxpain = is_maxpain(run["method"])
+      out["updates"].append(np.array([n_steps, n_steps if maxpain else 0], np.int32))
+      out["acted_plus"].append(int(rng.integers(0, n_steps)) if maxpain else 0)
+      out["value_sum"].append(rng.uniform(0, 1000, (2, 2)).astype(np.float32))
+      out["value_n"].append(np.array([n_steps - 100, 100], np.int32))
+  return {k: np.asarray(v) for k, v in out.items()}
+
+
+@pytest.fixture(scope="session")
+def tmaze_sweep(tmp_path_factory) -> pathlib.Path:
+  """A finished T-maze sweep's results folder (the shipped tmaze config: 17 configurations
+  x 5 seeds) with synthetic episodes, written as a sweep writes it: config.json,
+  manifest.json, agents.npz, then summary.csv, seeds.csv, claims.csv and the figures from
+  report.draw_report. Tests copy it before changing anything."""
+  cfg = load_config("tmaze", ["learning.max_episodes=120"])
+  folder = tmp_path_factory.mktemp("results") / "tmaze"
+  folder.mkdir()
+  agents = synthetic_agents(cfg, np.random.default_rng(0))
+  results.save_json(folder / "config.json", cfg)
+  steps = cfg["learning"]["n_steps"]
+  results.save_json(folder / "manifest.json", {"timing": {"steps_done": steps}})
+  results.save_npz(folder / "agents.npz", **agents)
+  report.draw_report(cfg, "tmaze", folder, agents, steps, False, log=lambda *_: None)
+  return folder

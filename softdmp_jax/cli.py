@@ -28,14 +28,16 @@ from softdmp_jax.envs.solvers import SOLVERS
 def _cmd_list(args) -> int:
   from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config
 
-  for path in sorted(SWEEP_DIR.glob("*.toml")):
+  # sweeps/ and its folders (sweeps/fig7/: the pre-registered grids), named as `sweep` takes them
+  for path in sorted(SWEEP_DIR.rglob("*.toml"), key=lambda p: (len(p.parts), p)):
     try:
       cfg = load_config(path)
       desc = cfg["experiment"]["description"]
       kind = cfg["experiment"]["kind"]
     except ConfigError as err:
       kind, desc = "invalid", str(err)
-    print(f"{path.stem:24s} {kind:18s} {desc}")
+    name = path.relative_to(SWEEP_DIR).with_suffix("").as_posix()
+    print(f"{name:24s} {kind:18s} {desc}")
   return 0
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from softdmp_jax import cli
-from softdmp_jax.config import ConfigError, load_config
+from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config
 
 
 @pytest.mark.parametrize("override, fragment", [
@@ -751,3 +751,27 @@ def test_claims_judge_learning_by_each_agents_own_last_quarter():
   assert "success" not in verdict({0: d, 1: d})  # 9 of 10 agents end at 1.0: mean 0.9
   forgot = {**d, "success": 1.0 - learnt, "count": np.full(seeds, cap)}  # lost it at 100
   assert "best own-last-quarter success 0.00 (< 0.8)" in verdict({0: forgot, 1: forgot})
+
+
+def test_the_preregistered_grids_are_the_papers_17_configurations_on_held_out_seeds():
+  """sweeps/fig7/: every grid runs the paper's 17 configurations, 10 seeds each, from a root
+  seed that no probe used (analysis.claims.PROBE_ROOT_SEEDS), one acting reading per grid."""
+  from softdmp_jax.analysis.claims import PROBE_ROOT_SEEDS
+
+  grids = {p.stem: load_config(p) for p in (SWEEP_DIR / "fig7").glob("*.toml")}
+  assert sorted(grids) == ["fast_three_room", "fast_tmaze", "fast_umaze", "fast_umaze_soft"]
+  etas = {"sql": {1e4, 1e3, 100.0, 10.0, 0.0}, "softdmp_one": {1e4, 1e3, 100.0, 10.0, 0.0},
+          "softdmp_sep": {1e4, 1e3, 100.0, 10.0, 0.0}}
+  for name, cfg in grids.items():
+    runs = cfg["run"]
+    assert len(runs) == 17, name
+    assert sorted(r["method"] for r in runs if r["method"] in ("dqn", "dmp")) == ["dmp", "dqn"]
+    for method, want in etas.items():
+      got = {r["eta"] if method == "sql" else r["eta_plus"] for r in runs if r["method"] == method}
+      assert got == want, (name, method)
+      assert all(r["eta_minus"] == -r["eta_plus"] for r in runs if r["method"] == method
+                 and method != "sql")
+    assert cfg["learning"]["seeds"] >= 10 and cfg["learning"]["seed"] not in PROBE_ROOT_SEEDS
+    assert len({r["behaviour"] or cfg["learning"]["behaviour"] for r in runs}) == 1, name
+  assert grids["fast_umaze_soft"]["learning"]["behaviour"] == "soft"
+  assert {c["env"]["maze"] for c in grids.values()} == {"umaze", "tmaze", "three_room"}

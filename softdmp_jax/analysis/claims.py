@@ -5,14 +5,14 @@ import math
 
 import numpy as np
 
-from softdmp_jax.analysis.stats import compare
+from softdmp_jax.analysis.stats import compare, holm, outcome
 from softdmp_jax.analysis.summaries import (MIN_SEEDS, MIN_SUCCESS, best_per_method,
                                             own_last_quarter, plotted_episodes, seed_mean)
 from softdmp_jax.policies import METHODS
 
-
-
-
+# Root seeds the exploratory runs (probes, tuning) used: a verdict on their seeds is not on
+# held-out ones, so it is provisional (the pre-registered grids use another root seed).
+PROBE_ROOT_SEEDS = (0,)
 # The paper's best eta per method and maze ([softDMP] Section V.C); a MaxPain grid point is
 # (eta, -eta).
 PAPER_BEST_ETA = {
@@ -39,18 +39,22 @@ def _verdict(outcomes: list[str], need: int | None = None) -> str:
 def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
            stopped: str | None = None) -> list[dict]:
   """A verdict for each of the paper's Fig 7 claims on one maze, from per-seed averages over
-  learning, with every comparison it rests on (a 95% bootstrap interval of the difference,
-  paired by seed, over the first `episodes` episodes, those every seed of both
-  configurations has).
+  learning, with every comparison it rests on: the mean difference paired by seed over the
+  first `episodes` episodes (those every seed of both configurations has), its 95% paired t
+  interval and p-value (`p_value`), and the p-value after Holm's correction over the
+  comparisons of that claim (`p_holm`), which decides the comparison's outcome.
 
   The claims: (1) SQL and the softDMPs (each at its best eta) beat DQN and DMP on step length
   and collisions; (2) softDMP-sep beats softDMP-one at most etas; (3) the best eta per method
   is the paper's; (4) SQL at eta = 0 avoids collisions well (better than DQN, no worse than
-  any other SQL eta). Each row says whether its evidence is `final` or `provisional` (fewer
-  than MIN_SEEDS seeds, an agent with a module that never trained, or a best method below
-  MIN_SUCCESS success over each agent's own last quarter of episodes, the mean that
-  summary.csv's success_own_last_quarter gives, or a run that stopped before its budget:
-  `stopped` says where, "interrupted at step 32000 of 60000")."""
+  any other SQL eta). Claim 3 is a test too: where the paper's eta is the best here, it must
+  beat the method's next best eta; where another eta is best, the paper's is contradicted
+  only if that eta is significantly better. Each row says whether its evidence is `final` or
+  `provisional`: fewer than MIN_SEEDS seeds, seeds of a root seed the probes used
+  (PROBE_ROOT_SEEDS), a compared configuration still rising (summary.csv's
+  success_still_rising), an agent with a module that never trained, a best method below
+  MIN_SUCCESS success over each agent's own last quarter of episodes, or a run that stopped
+  before its budget (`stopped` says where, "interrupted at step 32000 of 60000")."""
   cap = cfg["learning"]["max_episodes"]
   episodes_of, common_of, success_of = {}, {}, {}
   for i, run in enumerate(cfg["run"]):
@@ -78,13 +82,22 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
     n = min(common_of[a["label"]], common_of[b["label"]])
     res = compare(per_seed(a["label"], metric, n), per_seed(b["label"], metric, n),
                   paired=True)
-    out.append({"maze": maze, "claim": claim, "comparison": comparison, "metric": metric,
-                "a": a["label"], "b": b["label"], "episodes": n, **res})
-    return res["outcome"]
+    row = {"maze": maze, "claim": claim, "comparison": comparison, "metric": metric,
+           "a": a["label"], "b": b["label"], "episodes": n, **res}
+    out.append(row)
+    return row
+
+  def settle(family: list[dict]) -> list[str]:
+    """Holm's correction over one claim's comparisons; each outcome at its adjusted p."""
+    for row, p in zip(family, holm([r["p_value"] for r in family])):
+      row["p_holm"] = float(p)
+      row["outcome"] = outcome(row["difference"], p)
+    return [r["outcome"] for r in family]
 
   def verdict_row(claim, text, outcomes, need=None, involved=(), absent=()):
     out.append({"maze": maze, "claim": claim, "comparison": "VERDICT", "metric": "",
-                "a": "", "b": "", "episodes": "", "difference": "", "ci95": "",
+                "a": "", "b": "", "episodes": "", "difference": "", "ci95": "", "p_value": "",
+                "p_holm": "",
                 "outcome": _verdict(outcomes, need) if outcomes else "no data",
                 "evidence": evidence(involved, absent), "detail": text})
 
@@ -97,6 +110,12 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
     seeds = min((by_label[x]["seeds"] for x in labels), default=0)
     if seeds < MIN_SEEDS:
       notes.append(f"{seeds} seeds (< {MIN_SEEDS})")
+    root = cfg["learning"].get("seed", 0)
+    if root in PROBE_ROOT_SEEDS:
+      notes.append(f"root seed {root}, the probes' (not held out)")
+    rising = sorted(x for x in labels if by_label[x].get("success_still_rising"))
+    if rising:
+      notes.append(f"still rising: {', '.join(rising)}")
     if any("untrained_seeds" not in by_label[x] for x in labels):
       notes.append("module training not recorded (agents.npz without diagnostics)")
     untrained = sum(int(by_label[x].get("untrained_seeds") or 0) for x in labels)
@@ -108,33 +127,40 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
     return "final" if not notes else "provisional: " + "; ".join(notes)
 
   # (1) SQL and the softDMPs beat DQN and DMP
-  outcomes, involved = [], []
+  family, involved = [], []
   hard = ("dqn", "dmp")  # the methods at infinite etas; the paper's soft ones should beat them
   for m in (m for m in METHODS if m not in hard):
     for base in hard:
       if m in best and base in best:
         involved += [best[m]["label"], best[base]["label"]]
         for metric in METRICS:
-          outcomes.append(add(1, f"{m} best vs {base}", best[m], best[base], metric))
+          family.append(add(1, f"{m} best vs {base}", best[m], best[base], metric))
+  outcomes = settle(family)
   verdict_row(1, "SQL, softDMP-one and softDMP-sep (best eta each) have shorter episodes and "
               "fewer collisions than DQN and DMP", outcomes, involved=set(involved),
               absent=[m for m in METHODS if m not in best])
   # (2) sep beats one at the same eta
   ones = {r["eta"]: r for r in rows if r["method"] == "softdmp_one"}
-  per_eta, involved = [], []
+  pairs, involved = [], []
   for r in rows:
     if r["method"] == "softdmp_sep" and r["eta"] in ones:
       involved += [r["label"], ones[r["eta"]]["label"]]
-      both = [add(2, f"sep vs one at eta {r['eta']}", r, ones[r["eta"]], metric)
-              for metric in METRICS]
-      per_eta.append("better" if both == ["better"] * 2 else
-                     "worse" if "worse" in both and "better" not in both else "tie")
+      pairs.append([add(2, f"sep vs one at eta {r['eta']}", r, ones[r["eta"]], metric)
+                    for metric in METRICS])
+  settle([row for pair in pairs for row in pair])
+  per_eta = []
+  for pair in pairs:
+    both = [row["outcome"] for row in pair]
+    per_eta.append("better" if both == ["better"] * 2 else
+                   "worse" if "worse" in both and "better" not in both else "tie")
   verdict_row(2, "softDMP-sep beats softDMP-one on both metrics at most etas "
               f"({per_eta.count('better')} of {len(per_eta)} etas better, "
               f"{per_eta.count('worse')} worse)", per_eta, need=len(per_eta) // 2 + 1,
               involved=set(involved),
               absent=[m for m in ("softdmp_one", "softdmp_sep") if m not in best])
-  # (3) the best eta per method
+  # (3) the best eta per method, tested: the paper's against the runner-up where it is the
+  # best here, else the best here against the paper's
+  tests = []
   for m, paper in PAPER_BEST_ETA.items():
     if m not in best or maze not in paper:
       continue
@@ -142,33 +168,40 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
     theirs = next((r for r in rows if r["method"] == m and r["eta"] == paper[maze]), None)
     if theirs is None:
       continue
-    etas_run = sum(r["method"] == m for r in rows)
+    others = best_per_method([r for r in rows if r["method"] == m and r is not theirs])
     same = ours["label"] == theirs["label"]
-    outcome = "supported" if same else add(3, f"{m}: our best vs the paper's eta", ours,
-                                           theirs, "length")
-    # the paper's eta is trivially the best of a sweep that ran no other
-    verdict = ("no data" if etas_run < 2 else "supported" if same else
-               "contradicted" if outcome == "better" else "inconclusive")
+    row = None
+    if same and others:
+      row = add(3, f"{m}: the paper's eta vs the next best", theirs, others[0], "length")
+    elif not same:
+      row = add(3, f"{m}: our best vs the paper's eta", ours, theirs, "length")
+    tests.append((m, paper[maze], ours, theirs, same, row))
+  settle([t[-1] for t in tests if t[-1] is not None])
+  for m, paper_eta, ours, theirs, same, row in tests:
+    verdict = ("no data" if row is None else
+               ("supported" if row["outcome"] == "better" else "inconclusive") if same else
+               "contradicted" if row["outcome"] == "better" else "inconclusive")
     out.append({"maze": maze, "claim": 3, "comparison": "VERDICT", "metric": "length",
                 "a": ours["label"], "b": theirs["label"], "episodes": "", "difference": "",
-                "ci95": "",
+                "ci95": "", "p_value": "", "p_holm": "",
                 "outcome": verdict,
-                "evidence": (evidence({ours["label"], theirs["label"]}) if etas_run > 1 else
+                "evidence": (evidence({row["a"], row["b"]}) if row is not None else
                              "no data: one eta of this method in the sweep"),
-                "detail": f"{m}: best eta here {ours['eta']}, the paper's {paper[maze]}"
-                          + (" (the only eta of this method in the sweep)" if etas_run < 2
+                "detail": f"{m}: best eta here {ours['eta']}, the paper's {paper_eta}"
+                          + (" (the only eta of this method in the sweep)" if row is None
                              else "")})
   # (4) SQL at eta 0 avoids collisions
   zero = next((r for r in rows if r["method"] == "sql" and r["eta"] == "0"), None)
   if zero is not None and "dqn" in best:
-    vs_dqn = add(4, "sql eta=0 vs dqn", zero, best["dqn"], "collisions")
-    others = [add(4, f"sql eta=0 vs sql eta={r['eta']}", zero, r, "collisions")
-              for r in rows if r["method"] == "sql" and r is not zero]
-    outcome = ("contradicted" if vs_dqn == "worse" or "worse" in others else
-               "supported" if vs_dqn == "better" else "inconclusive")
+    family = [add(4, "sql eta=0 vs dqn", zero, best["dqn"], "collisions")]
+    family += [add(4, f"sql eta=0 vs sql eta={r['eta']}", zero, r, "collisions")
+               for r in rows if r["method"] == "sql" and r is not zero]
+    vs_dqn, *others = settle(family)
+    verdict4 = ("contradicted" if vs_dqn == "worse" or "worse" in others else
+                "supported" if vs_dqn == "better" else "inconclusive")
     out.append({"maze": maze, "claim": 4, "comparison": "VERDICT", "metric": "collisions",
                 "a": zero["label"], "b": "", "episodes": "", "difference": "", "ci95": "",
-                "outcome": outcome,
+                "p_value": "", "p_holm": "", "outcome": verdict4,
                 "evidence": evidence({zero["label"], best["dqn"]["label"]}),
                 "detail": "SQL at eta = 0 collides less than DQN and no more than any other "
                           f"SQL eta (vs DQN: {vs_dqn}; vs other etas: "

@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from softdmp_jax import plots
-from softdmp_jax.analysis.stats import bootstrap_ci
+from softdmp_jax.analysis.stats import mean_ci
 from softdmp_jax.policies import is_maxpain
 
 
@@ -173,19 +173,19 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
   maxpain = is_maxpain(run["method"])
   values = d["value_sum"] / np.maximum(d["value_n"][:, None, :], 1)  # [N, module, state]
   acted = np.maximum(d["value_n"].sum(1).astype(np.float64), 1)  # robot-steps acted in
-  lo_l, hi_l = bootstrap_ci(seed_len)
-  lo_c, hi_c = bootstrap_ci(seed_coll)
+  lo_l, hi_l = mean_ci(seed_len)
+  lo_c, hi_c = mean_ci(seed_coll)
   untrained = untrained_modules(run["method"], d["updates"])
   own = own_last_quarter(d["success"], d["count"], d["success"].shape[1])
   rise = own_last_quarter_rise(d["success"], d["count"], d["success"].shape[1])
-  lo_r, hi_r = bootstrap_ci(rise)
+  lo_r, hi_r = mean_ci(rise)
   return {
       "step_length_ci95": f"[{lo_l:.1f}, {hi_l:.1f}]",
       "collisions_ci95": f"[{lo_c:.1f}, {hi_c:.1f}]",
       "success_last_quarter": float(d["success"][:, tail].mean()) if common else nan,
       # each agent's own last quarter, the 80% criterion's reading (docs/reproduction.md)
       "success_own_last_quarter": seed_mean(own),
-      "success_own_ci95": "[{:.2f}, {:.2f}]".format(*bootstrap_ci(own)),
+      "success_own_ci95": "[{:.2f}, {:.2f}]".format(*mean_ci(own)),
       "seeds_at_min_success": int((own >= MIN_SUCCESS).sum()),
       # a learning curve that has not flattened: success still rising within the last quarter.
       # False only means no rise was detected; a slow rise can hide in the seeds' noise

@@ -1,0 +1,73 @@
+"""The analysis statistics mean what their labels say (analysis.stats)."""
+import numpy as np
+import pytest
+
+from softdmp_jax.analysis.stats import compare, difference, holm, mean_ci, outcome
+
+
+@pytest.mark.parametrize("draw", ["normal", "two_clusters"])
+def test_95_percent_intervals_cover_the_mean_95_percent_of_the_time(draw):
+  """On simulated seeds with a known mean (10 per configuration, as the reports have), the
+  intervals of a mean and of a paired difference cover the truth in 93-97% of 2,000 draws.
+  Two clusters: a seed either finds the task (0.9) or not (0.2), 60:40, plus noise."""
+  rng = np.random.default_rng(0)
+  n, draws = 10, 2000
+
+  def seeds(size):
+    if draw == "normal":
+      return rng.normal(0.5, 0.2, size), 0.5
+    found = rng.random(size) < 0.6
+    return np.where(found, 0.9, 0.2) + rng.normal(0, 0.05, size), 0.6 * 0.9 + 0.4 * 0.2
+
+  covered_mean = covered_diff = 0
+  for _ in range(draws):
+    x, mu = seeds(n)
+    lo, hi = mean_ci(x)
+    covered_mean += lo <= mu <= hi
+    shared, _ = seeds(n)  # a seed effect both configurations share, cancelled by pairing
+    a, b = shared + rng.normal(0.1, 0.1, n), shared + rng.normal(0.0, 0.1, n)
+    d = difference(a, b, paired=True)
+    covered_diff += d["low"] <= 0.1 <= d["high"]
+  assert 0.93 <= covered_mean / draws <= 0.97, covered_mean / draws
+  assert 0.93 <= covered_diff / draws <= 0.97, covered_diff / draws
+
+
+def test_paired_difference_is_scipys_ttest_rel_and_welch_unpaired():
+  from scipy import stats
+
+  rng = np.random.default_rng(1)
+  a, b = rng.normal(1.0, 1.0, 12), rng.normal(0.0, 1.0, 12)
+  d = difference(a, b, paired=True)
+  ref = stats.ttest_rel(a, b)
+  assert d["p"] == pytest.approx(ref.pvalue) and d["n"] == 12
+  assert (d["low"], d["high"]) == pytest.approx(tuple(ref.confidence_interval()))
+  assert d["difference"] == pytest.approx((a - b).mean())
+  w = difference(a, b)
+  assert w["p"] == pytest.approx(stats.ttest_ind(a, b, equal_var=False).pvalue)
+  a[3] = np.nan  # the pair is dropped
+  assert difference(a, b, paired=True)["n"] == 11
+  with pytest.raises(ValueError, match="one value per seed"):
+    difference(a, b[:5], paired=True)
+  assert np.isnan(difference([1.0], [2.0], paired=True)["p"])
+  same = difference(np.ones(5), np.zeros(5), paired=True)  # every seed 1 lower: no variance
+  assert same["difference"] == 1.0 and same["p"] == 0.0 and outcome(-1.0, 0.0) == "better"
+  lo, hi = mean_ci(rng.exponential(1.0, 40), method="bca")
+  assert lo < hi
+  with pytest.raises(ValueError, match="unknown interval method"):
+    mean_ci([1.0, 2.0], method="percentile")
+
+
+def test_holm_adjusts_within_a_family():
+  # the textbook example: 0.01, 0.04, 0.03, 0.005 -> 0.03, 0.06, 0.06, 0.02
+  np.testing.assert_allclose(holm([0.01, 0.04, 0.03, 0.005]), [0.03, 0.06, 0.06, 0.02])
+  np.testing.assert_allclose(holm([0.5, np.nan, 0.9]), [1.0, np.nan, 1.0])
+  assert holm([]).shape == (0,)
+
+
+def test_an_outcome_is_read_at_its_p_value():
+  rng = np.random.default_rng(2)
+  low, high = rng.normal(100, 5, 12), rng.normal(200, 5, 12)
+  r = compare(low, high, paired=True)
+  assert r["outcome"] == "better" and r["p_value"] < 1e-6
+  assert compare(high, low, paired=True)["outcome"] == "worse"
+  assert outcome(-3.0, 0.2) == "tie" and outcome(np.nan, 0.01) == "no data"

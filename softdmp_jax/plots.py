@@ -3,13 +3,12 @@ from __future__ import annotations
 
 import math
 
-import matplotlib
+# The backend is left to matplotlib (headless where there is no display, inline in a notebook):
+# forcing one here would stop a notebook that imports this module from showing figures.
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg")  # files only; no display needed
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from softdmp_jax.tabular.mdp import TabularMDP  # noqa: E402
+from softdmp_jax.tabular.mdp import TabularMDP
 
 _ARROWS = {"up": (0, -1), "down": (0, 1), "left": (-1, 0), "right": (1, 0)}
 

@@ -8,7 +8,18 @@ Results folders are generated here in a temporary directory, never read from doc
 """
 from __future__ import annotations
 
+import os
 import pathlib
+import shutil
+import tempfile
+
+# One persistent XLA cache per test run, inherited by the processes the slow tests start: a
+# program that several tests (and their subprocesses) build, such as the smoke maze sweep's
+# chunk, compiles once. Set before jax is imported; a cache the user set is kept.
+_OWN_CACHE = None
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+  _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="softdmp-xla-")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 
 import numpy as np
 import pytest
@@ -17,6 +28,11 @@ from softdmp_jax import results
 from softdmp_jax.analysis import report
 from softdmp_jax.config import load_config
 from softdmp_jax.policies import is_maxpain
+
+
+def pytest_sessionfinish(session, exitstatus):
+  if _OWN_CACHE:  # the cache this run made, not one the user set
+    shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 
 
 def synthetic_agents(cfg: dict, rng: np.random.Generator) -> dict:

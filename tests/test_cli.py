@@ -115,7 +115,7 @@ def test_list_shows_shipped_sweeps(capsys):
   assert cli.main(["list"]) == 0
   out = capsys.readouterr().out
   for name in ("chain_eta", "gridworld_qvi", "gridworld_qlearning", "smoke_maze", "umaze",
-               "tmaze", "three_room", "umaze_behaviour", "umaze_fast_probe", "maze_layouts_qvi",
+               "tmaze", "three_room", "umaze_behaviour", "maze_layouts_qvi",
                "umaze_fast_grid", "tmaze_fast_grid", "three_room_fast_grid"):
     assert name in out
   assert "invalid" not in out

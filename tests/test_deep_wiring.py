@@ -265,6 +265,7 @@ def test_one_hot_linear_deep_learner_reaches_exact_qvi():
   assert (np.asarray(state.replay.added)[-1] > 0).all()  # sep routed to both buffers
 
 
+@pytest.mark.slow
 def test_robots_per_agent_feed_one_learner_to_exact_qvi():
   """Four robots per agent (`learning.robots`): every control step adds four transitions to
   the agent's buffers and makes one update, and the robots' episodes are all filed. On the

@@ -240,6 +240,7 @@ def test_collision_flag_iff_touching(env):
   assert checked > 200
 
 
+@pytest.mark.slow
 def test_a_robot_pressed_to_a_wall_escapes_only_by_turning_one_way(env, reset, step):
   """The trap behind the greedy MaxPain agents' long contacts (docs/reproduction.md): every
   action drives forward, so a robot pressed against a wall stays in contact while

@@ -173,6 +173,7 @@ def _greedy_np(next_state, absorbing, start, q, max_steps):
   return -1
 
 
+@pytest.mark.slow
 def test_greedy_on_the_mean_backup_parks_away_from_the_goal():
   """A 27x27 U-maze with the Turtlebot task's rewards (bump -0.5, goal +5, gamma 0.99): acting
   greedily on Q*_eta reaches the goal by the shortest path at eta = +inf, and never at eta =

@@ -34,9 +34,10 @@ def task_name(cfg: dict) -> str:
 
 def draw_report(cfg, task: str, out_dir, agents, steps_done, interrupted,
                 log=print) -> tuple[list, list]:
-  """summary.csv, claims.csv (the paper's claims: `claims`) and the figures of one deep
-  sweep on `task` (`task_name`); returns (best rows, names of the files besides summary.csv). `log` gets a warning
-  where some agent finished more episodes than the record keeps (`past_record_warning`)."""
+  """summary.csv, claims.csv (the paper's claims: `claims`) and the figures of one deep sweep on
+  `task` (`task_name`); returns (best rows, names of the files besides summary.csv). `log`
+  gets a warning where some agent finished more episodes than the record keeps
+  (`past_record_warning`)."""
   learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
   # files written before the diagnostics lack them: their summary keeps its old columns
   fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added",) if k in agents]

@@ -285,11 +285,12 @@ def make_train(env, config: DeepConfig, network=None,
   (the transition's s' at an episode end is the state the action reached, not the next
   episode's start). network: a flax module from one observation to Q [num_actions];
   default `networks.default_network`: the paper's camera + lidar FusionQNet (config's
-  conv_features, hidden, conv) on a robot's observation, an MLP on a flat one. Any other, such as `envs.grid_env.OneHotLinearQ` on a grid
-  world, trains the same way. separate_buffers: give every agent softDMP-sep's negative
-  buffer beside its shared or positive one; False halves the replay of a batch without
-  softDMP-sep agents (every other learner writes only buffer 0), and `init` then refuses a
-  softDMP-sep agent with an error instead of routing its transitions nowhere.
+  conv_features, hidden, conv) on a robot's observation, an MLP on a flat one. Any other,
+  such as `envs.grid_env.OneHotLinearQ` on a grid world, trains the same way.
+  separate_buffers: give every agent softDMP-sep's negative buffer beside its shared or
+  positive one; False halves the replay of a batch without softDMP-sep agents (every other
+  learner writes only buffer 0), and `init` then refuses a softDMP-sep agent with an error
+  instead of routing its transitions nowhere.
   """
   state = check_env(env)  # before anything compiles: one message naming what is missing
   net = network if network is not None else default_network(

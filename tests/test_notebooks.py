@@ -21,6 +21,18 @@ def test_notebook_runs(path, monkeypatch):
   assert not errors
 
 
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_committed_notebooks_carry_their_outputs(path):
+  """They read on a web page: every code cell ran (`notebooks/execute.py`), none ended in an
+  error, and the figures are there."""
+  nb = nbformat.read(path, as_version=4)
+  code = [c for c in nb.cells if c.cell_type == "code"]
+  assert all(c.get("execution_count") for c in code), "run python notebooks/execute.py"
+  outputs = [o for c in code for o in c.get("outputs", [])]
+  assert not [o for o in outputs if o.get("output_type") == "error"]
+  assert any("image/png" in o.get("data", {}) for o in outputs)
+
+
 def test_readme_python_example_runs():
   """The README's Python examples (top-level names only) run as printed, in order, in one
   namespace: the operators and QVI, then deep agents on gymnax's Catch."""

@@ -440,8 +440,8 @@ def _check_runs(where: str, runs) -> list[dict]:
         raise ConfigError(f"{where}: {name}: the paper's MaxPain modules need eta_plus >= 0 "
                           f"and eta_minus <= 0 (got {run['eta_plus']}, {run['eta_minus']})")
     if not run["label"]:
-      run["label"] = (run["method"].upper() if run["method"] in ("dqn", "dmp") else
-                      f"{run['method']} eta={run['eta']:g}" if run["method"] == "sql" else
+      run["label"] = (run["method"].upper() if run["method"] in FIXED_ETAS else
+                      f"{run['method']} eta={run['eta']:g}" if not is_maxpain(run["method"]) else
                       f"{run['method']} eta=({run['eta_plus']:g}, {run['eta_minus']:g})")
       if run["behaviour"]:
         run["label"] += f" [{run['behaviour']}]"

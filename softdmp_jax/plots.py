@@ -8,6 +8,7 @@ import math
 import matplotlib.pyplot as plt
 import numpy as np
 
+from softdmp_jax.policies import method_info
 from softdmp_jax.tabular.mdp import TabularMDP
 
 _ARROWS = {"up": (0, -1), "down": (0, 1), "left": (-1, 0), "right": (1, 0)}
@@ -184,14 +185,10 @@ def success_curves(panels: dict[str, list[np.ndarray]], finals: dict[str, list[f
   return fig
 
 
-METHOD_NAMES = {"dqn": "DQN", "sql": "SQL", "dmp": "DMP", "softdmp_one": "softDMP-one",
-                "softdmp_sep": "softDMP-sep"}
-
-
 def method_label(row: dict) -> str:
   """A summary row's legend: the method's name, with its eta where it has a grid."""
-  name = METHOD_NAMES[row["method"]]
-  label = name if row["method"] in ("dqn", "dmp") else f"{name} η={row['eta']}"
+  method = method_info(row["method"])
+  label = method.title if not method.eta_grid else f"{method.title} η={row['eta']}"
   if row.get("untrained_seeds"):  # never averaged in silently
     label += f" [{row['untrained_seeds']}/{row['seeds']} seeds: a module never trained]"
   return label
@@ -209,7 +206,7 @@ def method_scatter(rows: list[dict], best: list[dict], title: str):
   for r in rows:
     c = colors.get(r["method"], "0.5")
     ax.scatter(r["step_length_mean"], r["collisions_mean"], s=14, color=c, alpha=0.45)
-    if r["method"] not in ("dqn", "dmp"):
+    if method_info(r["method"]).eta_grid:
       ax.annotate(r["eta"], (r["step_length_mean"], r["collisions_mean"]), fontsize=5,
                   color=c, alpha=0.8, xytext=(2, 2), textcoords="offset points")
     if r.get("untrained_seeds"):

@@ -6,6 +6,8 @@ trailing): M = 1 for SQL/DQN, M = 2 ([Q+, Q-]) for DMP/softDMP. `hp` is any obje
 """
 from __future__ import annotations
 
+import dataclasses
+
 import flax.struct
 import jax
 import jax.numpy as jnp
@@ -14,24 +16,71 @@ from softdmp_jax import operators as ops
 
 # One vocabulary for both learners. A *method* is one of the paper's five; the *learner* is
 # the update it runs (one of LEARNERS; its index is the deep agents' traced `learner` leaf).
-# DQN is SQL at eta = +inf and DMP is softDMP-one at (eta+, eta-) = (+inf, -inf): FIXED_ETAS.
 LEARNERS = ("sql", "softdmp_one", "softdmp_sep")
-METHODS = {"dqn": "sql", "sql": "sql", "dmp": "softdmp_one", "softdmp_one": "softdmp_one",
-           "softdmp_sep": "softdmp_sep"}
-FIXED_ETAS = {"dqn": {"eta": float("inf")},
-              "dmp": {"eta_plus": float("inf"), "eta_minus": float("-inf")}}
+INF = float("inf")
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+  """A method, registered once in REGISTRY; the config, the learners, the summaries, the claims
+  and the figures read it from there, so adding a method is one entry (plus a learner in
+  LEARNERS if it runs a new update).
+
+  name: the config's `method`. title: its name in figures and tables. learner: the update it
+  runs, one of LEARNERS. fixed_etas: the etas it pins (DQN is SQL at eta = +inf, DMP is
+  softDMP-one at (eta+, eta-) = (+inf, -inf)); empty for a method swept over eta.
+  """
+
+  name: str
+  title: str
+  learner: str
+  fixed_etas: dict = dataclasses.field(default_factory=dict)
+
+  @property
+  def maxpain(self) -> bool:
+    """Two modules [Q+, Q-] learning r+ = max(R, 0) and r- = min(R, 0)."""
+    return self.learner != "sql"
+
+  @property
+  def separate_buffers(self) -> bool:
+    """Transitions routed by D = pi- / (pi- + pi+) to a positive and a negative buffer."""
+    return self.learner == "softdmp_sep"
+
+  @property
+  def eta_grid(self) -> bool:
+    """Whether a sweep varies its eta (a method without fixed etas)."""
+    return not self.fixed_etas
+
+
+REGISTRY = {m.name: m for m in (
+    Method("dqn", "DQN", "sql", {"eta": INF}),
+    Method("sql", "SQL", "sql"),
+    Method("dmp", "DMP", "softdmp_one", {"eta_plus": INF, "eta_minus": -INF}),
+    Method("softdmp_one", "softDMP-one", "softdmp_one"),
+    Method("softdmp_sep", "softDMP-sep", "softdmp_sep"),
+)}
+assert all(m.learner in LEARNERS for m in REGISTRY.values())
+METHODS = {name: m.learner for name, m in REGISTRY.items()}
+FIXED_ETAS = {name: m.fixed_etas for name, m in REGISTRY.items() if m.fixed_etas}
+# the reports' order: the methods with an eta grid first, then those with fixed etas
+REPORT_ORDER = tuple(sorted(REGISTRY, key=lambda name: not REGISTRY[name].eta_grid))
+
+
+def method_info(method: str) -> Method:
+  """The registered method of this name; one clear error for any other."""
+  if method not in REGISTRY:
+    raise ValueError(f"unknown method {method!r}; choose one of {list(REGISTRY)}")
+  return REGISTRY[method]
 
 
 def learner_of(method: str) -> str:
   """The learner a method runs (dqn: sql; dmp: softdmp_one)."""
-  if method not in METHODS:
-    raise ValueError(f"unknown method {method!r}; choose one of {list(METHODS)}")
-  return METHODS[method]
+  return method_info(method).learner
 
 
 def is_maxpain(method: str) -> bool:
   """Whether a method has the two modules [Q+, Q-] (DMP and the softDMPs)."""
-  return learner_of(method) != "sql"
+  return method_info(method).maxpain
 
 
 def learner_index(learner):

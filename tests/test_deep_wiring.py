@@ -1,7 +1,9 @@
 """The deep learner's wiring: which module trains, on which buffer, and how DMP acts.
 
-One tiny lidar-only U-maze trainer (8 beams, no camera, 16-unit network) serves every check,
-so the file compiles a handful of small programs."""
+One tiny trainer serves every check: a 16-unit MLP on the one-hot states of a 5x5 grid world
+through the env contract (bumps -0.1, goal +1, 20-step episodes), so the file compiles a
+handful of small programs; the learner's wiring does not depend on the env (test_deep_agents
+and test_env_contract run it on the mazes and on Catch)."""
 import functools
 
 import jax
@@ -14,18 +16,23 @@ from softdmp_jax.config import ConfigError, load_config
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import DeepConfig, hparams_for, make_train, stack_hparams
 from softdmp_jax.analysis.summaries import untrained_modules
-from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.policies import acting_etas, behaviour_probs
 
 INF = float("inf")
 BATCH = 8
+GRID = "S...#\n.#...\n...#G\n.....\n"
 
 
 def _tiny_trainer(separate_buffers=True):
-  env = make_env("umaze", image_size=None, obs_keys=("lidar",), n_beams=8, final_obs=True)
+  from softdmp_jax.deep.networks import MLPQ
+  from softdmp_jax.envs.grid_env import GridEnv
+  from softdmp_jax.tabular.mdp import grid_maze
+
+  env = GridEnv(grid_maze(GRID, bump_reward=-0.1, goal_reward=1.0), max_episode_steps=20)
   cfg = DeepConfig(n_steps=40, chunk_steps=40, buffer_size=64, batch_size=BATCH, min_replay=16,
-                   explore_steps=10, hidden=16)
-  return make_train(env, cfg, separate_buffers=separate_buffers)
+                   explore_steps=10)
+  return make_train(env, cfg, network=MLPQ(env.num_actions, hidden=(16,), key="state"),
+                    separate_buffers=separate_buffers)
 
 
 @pytest.fixture(scope="module")
@@ -207,6 +214,27 @@ def test_policies_take_the_learner_static_or_traced():
   assert [learner_of(m) for m in ("dqn", "dmp")] == ["sql", "softdmp_one"]
   with pytest.raises(ValueError, match="unknown method"):
     learner_of("ddqn")
+
+
+def test_every_registered_method_reads_one_registry():
+  """policies.REGISTRY is the one list of methods: the config accepts each and labels it, the
+  fixed etas are the registry's, the reports order every method, and the figures name it."""
+  from softdmp_jax import plots
+  from softdmp_jax.config import load_config
+  from softdmp_jax.policies import FIXED_ETAS, METHODS, REGISTRY, REPORT_ORDER
+
+  assert set(METHODS) == set(REGISTRY) == set(REPORT_ORDER)
+  assert REPORT_ORDER[-2:] == ("dqn", "dmp")  # swept methods first, fixed-eta ones last
+  runs = [{"method": m.name, **({} if not m.eta_grid else {"eta": 1.0} if not m.maxpain else
+                                {"eta_plus": 1.0, "eta_minus": -1.0})} for m in REGISTRY.values()]
+  cfg = load_config("smoke_maze", ["run=" + "[" + ", ".join(
+      "{" + ", ".join(f"{k}={v!r}".replace("'", '"') for k, v in r.items()) + "}" for r in runs)
+      + "]"])
+  for run, m in zip(cfg["run"], REGISTRY.values()):
+    assert run["method"] == m.name and run["label"]
+    for key, value in FIXED_ETAS.get(m.name, {}).items():
+      assert run[key] == value
+    assert plots.method_label({**run, "untrained_seeds": 0}).startswith(m.title)
 
 
 def _one_hot_qvi_run(methods, n_steps, robots=1, updates_per_step=1):

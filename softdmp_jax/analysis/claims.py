@@ -8,7 +8,7 @@ import numpy as np
 from softdmp_jax.analysis.stats import compare, holm, outcome
 from softdmp_jax.analysis.summaries import (MIN_SEEDS, MIN_SUCCESS, best_per_method,
                                             own_last_quarter, plotted_episodes, seed_mean)
-from softdmp_jax.policies import METHODS
+from softdmp_jax.policies import FIXED_ETAS, METHODS
 
 # Root seeds the exploratory runs (probes, tuning) used: a verdict on their seeds is not on
 # held-out ones, so it is provisional (the pre-registered grids use another root seed).
@@ -128,7 +128,7 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
 
   # (1) SQL and the softDMPs beat DQN and DMP
   family, involved = [], []
-  hard = ("dqn", "dmp")  # the methods at infinite etas; the paper's soft ones should beat them
+  hard = tuple(FIXED_ETAS)  # the methods at infinite etas; the paper's soft ones should beat them
   for m in (m for m in METHODS if m not in hard):
     for base in hard:
       if m in best and base in best:

@@ -9,10 +9,9 @@ import numpy as np
 
 from softdmp_jax import plots
 from softdmp_jax.analysis.stats import mean_ci
-from softdmp_jax.policies import is_maxpain
+from softdmp_jax.policies import REPORT_ORDER, is_maxpain, method_info
 
 
-METHOD_ORDER = ("sql", "softdmp_one", "softdmp_sep", "dqn", "dmp")
 # what a verdict needs before it counts, and the issue's criterion of an agent that learnt
 # the task: its last-quarter success (docs/reproduction.md)
 MIN_SEEDS, MIN_SUCCESS = 10, 0.8
@@ -117,7 +116,7 @@ def per_seed_rows(cfg, per_run) -> list[dict]:
                                       else ""),
                     "untrained_module": bool(untrained[j])})
       if "replay_added" in d:  # transitions routed to each buffer
-        sep = run["method"] == "softdmp_sep"
+        sep = method_info(run["method"]).separate_buffers
         row.update({"routed_positive": int(d["replay_added"][j, 0]),
                     "routed_negative": int(d["replay_added"][j, 1]) if sep else ""})
       rows.append(row)
@@ -202,7 +201,7 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "updates_plus_min": int(d["updates"][:, 0].min()),
       "updates_minus_min": int(d["updates"][:, 1].min()) if maxpain else "",
       "routed_negative_frac": (float((added[:, 1] / np.maximum(added.sum(1), 1)).mean())
-                               if run["method"] == "softdmp_sep" else ""),
+                               if method_info(run["method"]).separate_buffers else ""),
       "acting_plus_frac": float((d["acted_plus"] / acted).mean()) if maxpain else "",
       "contact_state_frac": float((d["value_n"][:, 1] / acted).mean()),
       "v_plus_free": float(values[:, 0, 0].mean()),
@@ -216,7 +215,7 @@ def best_per_method(rows: list[dict]) -> list[dict]:
   """For each method, the configuration with the shortest average step length over learning
   (the paper shows the best eta per method; ties broken by fewer collisions)."""
   out = []
-  for method in METHOD_ORDER:
+  for method in REPORT_ORDER:
     cand = [r for r in rows if r["method"] == method and not math.isnan(r["step_length_mean"])]
     if cand:
       out.append(min(cand, key=lambda r: (r["step_length_mean"], r["collisions_mean"])))

@@ -71,3 +71,25 @@ def test_an_outcome_is_read_at_its_p_value():
   assert r["outcome"] == "better" and r["p_value"] < 1e-6
   assert compare(high, low, paired=True)["outcome"] == "worse"
   assert outcome(-3.0, 0.2) == "tie" and outcome(np.nan, 0.01) == "no data"
+
+
+def test_a_success_interval_stays_within_0_and_1():
+  """Four agents that always reach the goal and one at 60% over its last quarter: the t
+  interval of their mean passes 1, and the summary cuts it at 1 (a rate lies in [0, 1])."""
+  from conftest import synthetic_agents
+  from softdmp_jax.analysis import report
+  from softdmp_jax.analysis.summaries import own_last_quarter
+  from softdmp_jax.config import load_config
+
+  cfg = load_config("tmaze", ["learning.max_episodes=40", "learning.seeds=5"])
+  agents = synthetic_agents(cfg, np.random.default_rng(0))
+  per_run = report.split_runs(agents, 5, range(len(cfg["run"])))
+  d = per_run[0]
+  d["count"][:] = 40
+  d["success"][:] = True
+  d["success"][4, 30:34] = False  # seed 4: 6 of its last 10 episodes
+  own = own_last_quarter(d["success"], d["count"], 40)
+  assert mean_ci(own)[1] > 1.0
+  rows, _ = report.summarize(cfg, per_run)
+  lo, hi = (float(x) for x in rows[0]["success_own_ci95"].strip("[]").split(","))
+  assert 0.0 <= lo < hi == 1.0

@@ -184,7 +184,8 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "success_last_quarter": float(d["success"][:, tail].mean()) if common else nan,
       # each agent's own last quarter, the 80% criterion's reading (docs/reproduction.md)
       "success_own_last_quarter": seed_mean(own),
-      "success_own_ci95": "[{:.2f}, {:.2f}]".format(*mean_ci(own)),
+      # a success rate lies in [0, 1]: the t interval's ends are cut there (no coverage lost)
+      "success_own_ci95": "[{:.2f}, {:.2f}]".format(*np.clip(mean_ci(own), 0.0, 1.0)),
       "seeds_at_min_success": int((own >= MIN_SUCCESS).sum()),
       # a learning curve that has not flattened: success still rising within the last quarter.
       # False only means no rise was detected; a slow rise can hide in the seeds' noise

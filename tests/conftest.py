@@ -30,7 +30,7 @@ from softdmp_jax.config import load_config
 from softdmp_jax.policies import is_maxpain
 
 
-def pytest_sessionfinish(session, exitstatus):
+def pytest_sessionfinish():
   if _OWN_CACHE:  # the cache this run made, not one the user set
     shutil.rmtree(_OWN_CACHE, ignore_errors=True)
 

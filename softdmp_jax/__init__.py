@@ -4,7 +4,8 @@ The paper's operators, the tabular MDPs and exact QVI are importable from the to
 (`sd.mellowmax`, `sd.grid_maze`, `sd.chain`, `sd.TabularMDP`, `sd.q_value_iteration`), and so
 are the maze environment (`sd.make_env`, `sd.MazeOptions`), the gymnax adapter
 (`sd.make_gymnax_env`) and the deep learner (`sd.make_train`, `sd.DeepConfig`,
-`sd.hparams_for`, `sd.stack_hparams`), imported on first use. The env contract the learner
+`sd.hparams_for`, `sd.stack_hparams`) and the sweeps (`sd.load_spec`, `sd.run_sweep`),
+imported on first use. The env contract the learner
 reads is `softdmp_jax.envs.base`; the tabular learner lives in `softdmp_jax.tabular.learning`,
 the command line in `softdmp_jax.cli` (`softdmp`).
 """
@@ -28,7 +29,8 @@ __version__ = "0.1.0"
 _LAZY = {"make_env": "softdmp_jax.envs.maze_env", "MazeOptions": "softdmp_jax.envs.maze_env",
          "make_gymnax_env": "softdmp_jax.envs.adapters.gymnax",
          "DeepConfig": "softdmp_jax.deep.agent", "make_train": "softdmp_jax.deep.agent",
-         "hparams_for": "softdmp_jax.deep.agent", "stack_hparams": "softdmp_jax.deep.agent"}
+         "hparams_for": "softdmp_jax.deep.agent", "stack_hparams": "softdmp_jax.deep.agent",
+         "load_spec": "softdmp_jax.config", "run_sweep": "softdmp_jax.sweeps"}
 
 
 def __getattr__(name):

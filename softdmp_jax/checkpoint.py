@@ -17,7 +17,6 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from softdmp_jax import results
-from softdmp_jax.config import first_difference
 
 
 class CheckpointError(RuntimeError):
@@ -125,15 +124,15 @@ class SweepCheckpoints:
       return max(steps) if steps else None
     return self.manager.latest_step()
 
-  def check_within(self, learning: dict) -> int | None:
+  def check_within(self, learner) -> int | None:
     """The newest checkpoint's chunk (None if there is none), checked: CheckpointError if
-    it is past the end of a run of `learning` (a kept checkpoint resumed with a smaller
-    n_steps)."""
-    saved, steps = self.latest(), learning["chunk_steps"]
-    if saved is not None and saved * steps > learning["n_steps"]:
+    it is past the end of a run of `learner` (a DeepConfig: a kept checkpoint resumed with a
+    smaller n_steps)."""
+    saved, steps = self.latest(), learner.chunk_steps
+    if saved is not None and saved * steps > learner.n_steps:
       raise CheckpointError(
           f"{self.folder}: the checkpoint is after chunk {saved} ({saved * steps} steps), "
-          f"past this run's {learning['n_steps']}; resume with learning.n_steps of at least "
+          f"past this run's {learner.n_steps}; resume with learning.n_steps of at least "
           f"{saved * steps}, or rerun without --resume")
     return saved
 
@@ -157,7 +156,7 @@ class SweepCheckpoints:
     if step is None:
       raise CheckpointError(f"{self.folder}: no checkpoint to resume from")
     saved = json.loads((self.folder / "config.json").read_text())
-    why = first_difference(resumable(saved), resumable(self.cfg))
+    why = results.first_difference(resumable(saved), resumable(self.cfg))
     if why:
       raise CheckpointError(f"{self.folder}: saved with another config ({why}); rerun "
                             "without --resume to start over")

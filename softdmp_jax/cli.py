@@ -20,7 +20,7 @@ import argparse
 import math
 import sys
 
-from softdmp_jax.config import KINDS
+from softdmp_jax.spec import KINDS
 from softdmp_jax.deep.networks import CONVS
 from softdmp_jax.envs.solvers import SOLVERS
 
@@ -59,23 +59,34 @@ def _cmd_keys(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-  from softdmp_jax.config import ConfigError, load_config
+  from softdmp_jax.config import ConfigError, load_spec
   from softdmp_jax.envs.layout import LayoutError
   from softdmp_jax.tabular.mdp import MazeFormatError
 
   try:  # prepare: every config and input checked, before anything compiles
     methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
-    cfgs = [load_config(c, args.set or [], methods) for c in args.config]
+    specs = [load_spec(c, args.set or [], methods) for c in args.config]
     from softdmp_jax.sweeps import prepare
 
-    plan = prepare(cfgs, args.out)
+    plan = prepare(specs, args.out)
   except (ConfigError, MazeFormatError, LayoutError, FileNotFoundError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   if args.dry_run:
     import json
 
+    cfgs = [s.resolved for s in specs]
     print(json.dumps(cfgs[0] if len(cfgs) == 1 else cfgs, indent=2, default=str))
+    if plan.specs[0].deep:
+      from softdmp_jax.deep.sweep import grid_state_bytes
+      from softdmp_jax.parallel import fits_h100
+
+      state = grid_state_bytes(plan.specs, plan.tasks)
+      agents = sum(len(s.runs) * s.seeds.count for s in plan.specs)
+      print(f"state of the grid: {state / 2**30:.1f} GiB on one device ({state / agents / 1e6:.1f}"
+            f" MB per agent, {agents} agents): "
+            + ("fits" if fits_h100(state) else "does not fit") + " an 80 GB H100",
+            file=sys.stderr)  # stdout stays the config's JSON
     return 0
   from softdmp_jax.checkpoint import CheckpointError
   from softdmp_jax.parallel import DeviceMemoryError
@@ -125,13 +136,15 @@ def _cmd_merge(args) -> int:
 
 def _cmd_inspect(args) -> int:
   from softdmp_jax.checkpoint import CheckpointError
+  from softdmp_jax.config import build_spec
   from softdmp_jax.envs.layout import LayoutError
 
   try:
-    from softdmp_jax.deep.inspect import inspect
+    from softdmp_jax.deep.inspect import inspect, saved_configs
 
     for folder in args.folder:
-      inspect(folder)
+      where = f"{folder}/checkpoint/config.json"
+      inspect(folder, [build_spec(c, where) for c in saved_configs(folder)])
   except (FileNotFoundError, ValueError, LayoutError, CheckpointError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -162,19 +175,19 @@ def _cmd_bench(args) -> int:
     if problem:
       print(f"softdmp: {problem}", file=sys.stderr)
       return 2
-    from softdmp_jax.config import ConfigError, load_config
+    from softdmp_jax.config import ConfigError, load_spec
     from softdmp_jax.envs.layout import LayoutError
     from softdmp_jax.sweeps import prepare
 
     try:  # checked as `softdmp sweep` checks them, before anything compiles
-      cfgs = [load_config(c, args.set or []) for c in args.config]
-      plan = prepare(cfgs)
+      specs = [load_spec(c, args.set or []) for c in args.config]
+      plan = prepare(specs)
     except (ConfigError, LayoutError, FileNotFoundError) as err:
       print(f"softdmp: {err}", file=sys.stderr)
       return 2
     if plan.kind != "maze_learning":
       print(f"softdmp: bench --config takes maze_learning sweeps; "
-            f"{cfgs[0]['experiment']['name']} is a {plan.kind} sweep", file=sys.stderr)
+            f"{specs[0].name} is a {plan.kind} sweep", file=sys.stderr)
       return 2
   elif args.set:
     print("softdmp: --set needs --config", file=sys.stderr)
@@ -183,7 +196,7 @@ def _cmd_bench(args) -> int:
     from softdmp_jax.envs.maze_env import MazeOptions
     from softdmp_jax.options import OptionError
 
-    period = plan.cfgs[0]["env"]["control_period"] if plan else MazeOptions().control_period
+    period = plan.specs[0].env.control_period if plan else MazeOptions().control_period
     try:
       for t in args.timesteps:
         MazeOptions(control_period=period, timestep=t)
@@ -202,7 +215,7 @@ def _cmd_bench(args) -> int:
   if args.target == "env":
     from softdmp_jax.bench import env as env_bench
 
-    return env_bench.main(args, plan.cfgs[0] if plan else None)
+    return env_bench.main(args, plan.specs[0] if plan else None)
   from softdmp_jax.bench import tabular as bench
 
   return bench.main(args)
@@ -272,7 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
                   help="run only the configurations of these methods (dmp,softdmp_one)")
   sp.add_argument("--out", default="results", help="results root (default: results/)")
   sp.add_argument("--no-progress", action="store_true", help="no progress bars")
-  sp.add_argument("--dry-run", action="store_true", help="validate and print the config")
+  sp.add_argument("--dry-run", action="store_true",
+                  help="validate and print the config, and a maze grid's state size")
   sp.add_argument("--resume", action="store_true",
                   help="continue from the newest checkpoint (a finished sweep is not rerun)")
   sp.set_defaults(fn=_cmd_sweep)
@@ -349,13 +363,14 @@ def build_parser() -> argparse.ArgumentParser:
                        "against the C engine at the task's own")
   sp.add_argument("--accuracy", action="store_true",
                   help="env: also check the physics against MuJoCo's C engine on wall-pressing "
-                       "paths, for each --ls-iterations cap")
+                       "paths, for each --solver preset and --ls-iterations cap")
   sp.add_argument("--robots", nargs="+", type=int, default=None,
                   help="agents: robots per agent to time (learning.robots; 1 is the paper's)")
   sp.add_argument("--breakdown", action="store_true",
                   help="agents: also time the parts of a step (physics, act, learn) apart")
   sp.add_argument("--profile", default=None, metavar="DIR",
-                  help="agents: trace one more chunk into DIR and print its slowest kernels")
+                  help="agents: trace one more chunk into DIR and print its slowest kernels; "
+                       "env: the same for the first solver's largest lidar-only batch")
   sp.add_argument("--grid-steps", type=int, default=None,
                   help="agents: steps per agent of the full-grid estimate (default: the "
                   "config's learning.n_steps with --config, else 100000)")

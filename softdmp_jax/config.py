@@ -16,18 +16,24 @@ import inspect
 import math
 import pathlib
 import tomllib
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from softdmp_jax.deep.agent import DeepConfig, hparams_for
+from softdmp_jax.envs.adapters.gymnax import GymnaxOptions
+from softdmp_jax.envs.maze_env import MazeOptions, make_env
 from softdmp_jax.options import (OptionError, gamma, kind_of, nonneg, one_of, positive, prob,
                                  settable)
+from softdmp_jax.policies import BEHAVIOURS, FIXED_ETAS, METHODS, HParams, is_maxpain, learner_of
+from softdmp_jax.spec import (DEEP_KINDS, AgentDefaults, Checkpoints, MDPSpec, QVISpec,
+                              Run, Seeds, Spec, TabularDefaults)
+from softdmp_jax.tabular.learning import TabularConfig
+from softdmp_jax.tabular.mdp import chain, grid_maze
+from softdmp_jax.tabular.qvi import q_value_iteration
 
 SWEEP_DIR = pathlib.Path(__file__).resolve().parents[1] / "sweeps"
 
-
-# deep learners' experiment kinds: the paper's robot mazes, and any env an adapter brings in
-DEEP_KINDS = ("maze_learning", "env_learning")
-KINDS = ("qvi", "tabular_learning", *DEEP_KINDS)
 ENV_SUITES = ("gymnax",)
 
 
@@ -82,14 +88,6 @@ def _sweep_keys(seeds: int, smooth: int) -> dict[str, Key]:
 def schemas() -> dict[str, dict[str, dict[str, Key]]]:
   """For each experiment kind, each section's keys. The settings the code runs on are read
   off their dataclasses and signatures, so that a default or a check is written once."""
-  from softdmp_jax.deep.agent import DeepConfig, hparams_for
-  from softdmp_jax.envs.adapters.gymnax import GymnaxOptions
-  from softdmp_jax.envs.maze_env import MazeOptions, make_env
-  from softdmp_jax.policies import BEHAVIOURS, HParams
-  from softdmp_jax.tabular.learning import TabularConfig
-  from softdmp_jax.tabular.mdp import chain, grid_maze
-  from softdmp_jax.tabular.qvi import q_value_iteration
-
   grid, chn, qvi = _defaults(grid_maze), _defaults(chain), _defaults(q_value_iteration)
   mdp = {
       "kind": Key("str", "grid", one_of("grid", "chain", "layout"),
@@ -163,21 +161,17 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
   }
 
 
-def maze_options(env: dict) -> dict:
+def _maze_options(env: dict) -> dict:
   """The MazeOptions keywords of a resolved [env] section (all but the maze), with the
   transition's final observation on, as the deep learner needs."""
-  from softdmp_jax.envs.maze_env import MazeOptions
-
   camera = env["image_height"] > 0
   return {**_fields_of(MazeOptions, env),
           "image_size": (env["image_height"], env["image_width"]) if camera else None,
           "obs_keys": ("lidar", "image") if camera else ("lidar",), "final_obs": True}
 
 
-def gymnax_options(env: dict):
+def _gymnax_options(env: dict):
   """The GymnaxOptions of a resolved env_learning [env] section (suite = "gymnax")."""
-  from softdmp_jax.envs.adapters.gymnax import GymnaxOptions
-
   return GymnaxOptions(**_fields_of(GymnaxOptions, env))
 
 
@@ -187,17 +181,13 @@ def _fields_of(cls, section: dict) -> dict:
           section[f.name] for f in settable(cls)}
 
 
-def deep_config(learning: dict):
+def _deep_config(learning: dict):
   """The DeepConfig of a resolved maze-learning [learning] section."""
-  from softdmp_jax.deep.agent import DeepConfig
-
   return DeepConfig(**_fields_of(DeepConfig, learning))
 
 
-def tabular_config(learning: dict, method: str = "sql"):
+def _tabular_config(learning: dict, method: str = "sql"):
   """The TabularConfig of a resolved tabular [learning] section, for one method."""
-  from softdmp_jax.tabular.learning import TabularConfig
-
   return TabularConfig(method=method, **_fields_of(TabularConfig, learning))
 
 
@@ -205,8 +195,6 @@ def tabular_config(learning: dict, method: str = "sql"):
 def run_schema() -> dict[str, Key]:
   """The keys of each [[run]] of a learning config: one labelled configuration of one of the
   paper's methods (policies.METHODS; dqn and dmp have their etas fixed, FIXED_ETAS)."""
-  from softdmp_jax.policies import BEHAVIOURS, METHODS
-
   return {
       "label": Key("str", None),
       "method": Key("str", "sql", one_of(*METHODS)),
@@ -298,6 +286,14 @@ def load_config(path: str | pathlib.Path, overrides: list[str] = (),
   return validate(raw, str(path))
 
 
+def load_spec(path: str | pathlib.Path, overrides: list[str] = (),
+              methods: list[str] | None = None) -> Spec:
+  """A sweep config read, overridden and checked (load_config), as the typed Spec that every
+  later stage takes. Raises ConfigError with one message naming the file and the key."""
+  path = _find(path)
+  return build_spec(load_config(path, overrides, methods), str(path))
+
+
 def _find(path: str | pathlib.Path, near: pathlib.Path = SWEEP_DIR) -> pathlib.Path:
   """A sweep config's file: a path, or a name in `near` (with or without .toml) or sweeps/."""
   path = pathlib.Path(path)
@@ -341,8 +337,6 @@ def _read_extended(path: pathlib.Path, seen: tuple) -> dict:
 
 
 def _select_runs(where: str, runs, methods: list[str]) -> list:
-  from softdmp_jax.policies import METHODS
-
   unknown = sorted(set(methods) - set(METHODS))
   if unknown:
     raise ConfigError(f"--methods: unknown method {unknown[0]!r}; choose from "
@@ -388,33 +382,50 @@ def validate(raw: dict, where: str = "config") -> dict:
     if kind == "tabular_learning" and learning["n_steps"] % learning["chunk_steps"]:
       raise ConfigError(f"{where}: learning.n_steps ({learning['n_steps']}) must be a multiple "
                         f"of learning.chunk_steps ({learning['chunk_steps']})")
-  # the settings' own cross-field rules, run by building them
-  try:
-    if kind == "maze_learning":
-      from softdmp_jax.envs.maze_env import MazeOptions
+  build_spec(out, where)  # the settings' own cross-field rules, run by building them
+  return out
 
-      section = "env"
-      MazeOptions(**maze_options(out["env"]))
-      section = "learning"
-      deep_config(out["learning"])
-    elif kind == "env_learning":
-      section = "env"
-      gymnax_options(out["env"])
-      section = "learning"
-      deep_config(out["learning"])
-    elif kind == "tabular_learning":
-      section = "learning"
-      tabular_config(out["learning"])
+
+def build_spec(cfg: dict, where: str = "config") -> Spec:
+  """The typed Spec of a resolved config (load_config's or validate's output). The settings
+  the code runs on are built here, once, and their constructors run their cross-field rules:
+  an OptionError becomes one ConfigError naming the file and the key."""
+  kind, ex = cfg["experiment"]["kind"], cfg["experiment"]
+  common = dict(kind=kind, name=ex["name"], description=ex["description"], resolved=cfg)
+  if kind == "qvi":
+    q = cfg["qvi"]
+    return Spec(**common, mdp=MDPSpec(**cfg["mdp"]),
+                qvi=QVISpec(tuple(q["eta"]), q["gamma"], q["tol"], q["max_iters"]))
+  learning = cfg["learning"]
+  runs = tuple(Run(**r) for r in cfg["run"])
+  seeds = Seeds(learning["seeds"], learning["seed"], learning["first_seed"])
+  section = "learning"
+  try:
+    if kind == "tabular_learning":
+      methods = dict.fromkeys(learner_of(r.method) for r in runs)
+      return Spec(**common, mdp=MDPSpec(**cfg["mdp"]), runs=runs, seeds=seeds,
+                  learner={m: _tabular_config(learning, m) for m in methods},
+                  defaults=TabularDefaults(learning["alpha"], learning["gamma"],
+                                           learning["epsilon"]), smooth=learning["smooth"])
+    section = "env"
+    if kind == "maze_learning":
+      env, maze = MazeOptions(**_maze_options(cfg["env"])), cfg["env"]["maze"]
+    else:
+      env, maze = _gymnax_options(cfg["env"]), None
+    section = "learning"
+    learner = _deep_config(learning)
   except OptionError as err:
     raise ConfigError(f"{where}: {err.render(section + '.')}") from None
-  return out
+  defaults = AgentDefaults(**{f.name: learning[f.name]
+                              for f in dataclasses.fields(AgentDefaults)})
+  return Spec(**common, env=env, maze=maze, learner=learner, defaults=defaults, runs=runs,
+              seeds=seeds, smooth=learning["smooth"],
+              checkpoints=Checkpoints(learning["checkpoint_every"], learning["keep_checkpoint"]))
 
 
 def _check_runs(where: str, runs) -> list[dict]:
   """The [[run]] tables, checked; dqn's and dmp's fixed etas filled in (policies.FIXED_ETAS).
   A run's learner is derived from its method where needed (policies.learner_of)."""
-  from softdmp_jax.policies import FIXED_ETAS, is_maxpain
-
   if not isinstance(runs, list) or not runs:
     raise ConfigError(f"{where}: needs at least one [[run]] table")
   out = []
@@ -458,33 +469,12 @@ def _check_runs(where: str, runs) -> list[dict]:
 JOINT_ENV_EXEMPT = ("maze",)
 
 
-def first_difference(a, b, where: str = "") -> str | None:
-  """Where two resolved configs (JSON-like) first differ, as "learning.alpha differs (0.025
-  against 0.03)", or None if they are equal. Used wherever a saved config must match."""
-  if isinstance(a, dict) and isinstance(b, dict):
-    for k in sorted(set(a) | set(b)):
-      if k not in a or k not in b:
-        return f"{where}{k} is in only one of them"
-      d = first_difference(a[k], b[k], f"{where}{k}.")
-      if d:
-        return d
-    return None
-  if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-    for i, (x, y) in enumerate(zip(a, b)):
-      d = first_difference(x, y, f"{where}{i}.")
-      if d:
-        return d
-    return None
-  return None if a == b else f"{where[:-1]} differs ({a!r} against {b!r})"
-
-
-def joint_problem(cfgs: list[dict]) -> str | None:
-  """Why these maze-learning configs cannot run as one program, or None if they can: they
+def joint_problem(specs: list[Spec]) -> str | None:
+  """Why these maze-learning sweeps cannot run as one program, or None if they can: they
   must differ only in [env].maze, [experiment], [[run]] and per-agent hyperparameters
   (alpha, gamma, epsilon, seeds, seed, smooth), and name different results folders."""
-  from softdmp_jax.deep.agent import DeepConfig
-
   program = [f.name for f in settable(DeepConfig)] + ["checkpoint_every", "keep_checkpoint"]
+  cfgs = [s.resolved for s in specs]
   first = cfgs[0]
   names = [c["experiment"]["name"] for c in cfgs]
   if len(set(names)) < len(names):

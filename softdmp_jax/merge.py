@@ -29,7 +29,6 @@ import time
 import numpy as np
 
 from softdmp_jax import results
-from softdmp_jax.config import first_difference
 from softdmp_jax.analysis.report import redraw
 from softdmp_jax.results import EPISODE_FIELDS
 
@@ -170,7 +169,7 @@ def _seed_merge(label: str, parts) -> tuple:
   parts = sorted(parts, key=lambda p: p[0])
   base = parts[0]
   for p in parts[1:]:
-    why = first_difference(_one_configuration(base[3]), _one_configuration(p[3]))
+    why = results.first_difference(_one_configuration(base[3]), _one_configuration(p[3]))
     if why:
       raise MergeError(f"{label!r} in {base[2]} and {p[2]} is not one configuration: {why}")
   for a, b in zip(parts, parts[1:]):
@@ -200,7 +199,7 @@ def _config_merge(groups) -> tuple[dict, dict]:
   """The configurations (one part each, all seeds) as one sweep of them all."""
   base = groups[0]
   for g in groups[1:]:
-    why = first_difference(_without_runs(base[3]), _without_runs(g[3]))
+    why = results.first_difference(_without_runs(base[3]), _without_runs(g[3]))
     if why:
       raise MergeError(f"{base[2]} and {g[2]} run other configurations of different programs "
                        f"or seeds: {why}")

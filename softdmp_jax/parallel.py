@@ -75,6 +75,15 @@ def device_bytes_limit(device=None) -> int | None:
 # grow with the agents but not with the buffers: the 255-agent paper grid's step asks for a
 # further 14.6 GiB in one allocation on an H100. A quarter of the device is kept for them.
 STATE_SHARE = 0.75
+# an 80 GB H100's memory as nvidia-smi reports it (81,559 MiB): what a grid must fit where no
+# GPU is at hand to ask (`softdmp sweep --dry-run`)
+H100_BYTES = 81_559 * 2**20
+
+
+def fits_h100(state: int) -> bool:
+  """Whether a run's state of `state` bytes on one device passes check_fits on an 80 GB
+  H100 at the CLI's memory fraction."""
+  return state <= STATE_SHARE * float(GPU_MEMORY_FRACTION) * H100_BYTES
 
 
 def check_fits(abstract_state, n_devices: int, what: str, settings: str) -> int:

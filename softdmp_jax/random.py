@@ -35,11 +35,10 @@ def counter_uniforms(key: jax.Array, shape: tuple[int, ...]) -> jax.Array:
   return (bits >> 8).astype(jnp.float32) * jnp.float32(2.0 ** -24)
 
 
-def sweep_seed_keys(learning: dict) -> jax.Array:
-  """The PRNG keys of a sweep's seeds first_seed .. first_seed + seeds - 1 (learning's keys
-  seed, first_seed, seeds). Seed j's key is fold_in(key(seed), j) whatever the sweep's
-  size, so seeds 5..9 run later are the seeds 5..9 of a 10-seed grid (softdmp merge)."""
-  first = learning.get("first_seed", 0)
-  root = jax.random.key(learning["seed"])
+def sweep_seed_keys(seeds) -> jax.Array:
+  """The PRNG keys of a sweep's seeds (a spec.Seeds: first .. first + count - 1 from root
+  seed `root`). Seed j's key is fold_in(key(root), j) whatever the sweep's size, so seeds
+  5..9 run later are the seeds 5..9 of a 10-seed grid (softdmp merge)."""
+  root = jax.random.key(seeds.root)
   return jax.vmap(lambda j: jax.random.fold_in(root, j))(
-      jnp.arange(first, first + learning["seeds"]))
+      jnp.arange(seeds.first, seeds.first + seeds.count))

@@ -87,6 +87,26 @@ def same_config(path: pathlib.Path, cfg: dict) -> bool:
   return path.is_file() and json.loads(path.read_text()) == as_json(cfg)
 
 
+def first_difference(a, b, where: str = "") -> str | None:
+  """Where two resolved configs (JSON-like) first differ, as "learning.alpha differs (0.025
+  against 0.03)", or None if they are equal. Used wherever a saved config must match."""
+  if isinstance(a, dict) and isinstance(b, dict):
+    for k in sorted(set(a) | set(b)):
+      if k not in a or k not in b:
+        return f"{where}{k} is in only one of them"
+      d = first_difference(a[k], b[k], f"{where}{k}.")
+      if d:
+        return d
+    return None
+  if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+    for i, (x, y) in enumerate(zip(a, b)):
+      d = first_difference(x, y, f"{where}{i}.")
+      if d:
+        return d
+    return None
+  return None if a == b else f"{where[:-1]} differs ({a!r} against {b!r})"
+
+
 def save_npz(path: pathlib.Path, **arrays) -> None:
   buf = io.BytesIO()
   np.savez_compressed(buf, **{k: np.asarray(v) for k, v in arrays.items()})

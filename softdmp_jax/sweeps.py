@@ -1,6 +1,7 @@
-"""Run validated sweep configs (softdmp_jax.config), in three stages that each run once.
+"""Run checked sweeps (softdmp_jax.spec.Spec, from config.load_spec), in three stages that
+each run once.
 
-- prepare: the configs checked together (several maze sweeps must fit one program), every
+- prepare: the specs checked together (several maze sweeps must fit one program), every
   input they name loaded and checked (the MDP, or the maze layouts) and the results folders
   named; a bad input fails here, with one message, before anything compiles.
 - train: the learners, chunk by chunk (QVI in one call): `_run_qvi`,
@@ -8,8 +9,9 @@
 - report: summaries and figures (softdmp_jax.analysis.report) into each `ResultsFolder`, then the
   manifest once the run is complete.
 
-`execute(prepare(cfgs, "results"))` is what `softdmp sweep` runs; `run_sweep` and
-`run_maze_sweeps` are the same for one config and for several.
+`execute(prepare(specs, "results"))` is what `softdmp sweep` runs; `run_sweep` and
+`run_maze_sweeps` are the same for one sweep and for several. Each also takes a resolved
+config dict (config.load_config), which `prepare` turns into its Spec at the boundary.
 """
 from __future__ import annotations
 
@@ -26,81 +28,81 @@ from tqdm.auto import tqdm
 
 from softdmp_jax import results
 from softdmp_jax.analysis import report
-from softdmp_jax.config import (DEEP_KINDS, ConfigError, gymnax_options, joint_problem,
-                                tabular_config)
+from softdmp_jax.config import ConfigError, build_spec, joint_problem
 from softdmp_jax.interrupts import sigterm_as_ctrl_c
 from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
 from softdmp_jax.policies import learner_of
 from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.results import ResultsFolder
+from softdmp_jax.spec import MDPSpec, Spec
 from softdmp_jax.tabular.learning import TabularHParams, make_train
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze, layout_grid_maze
 from softdmp_jax.tabular.qvi import greedy_steps_to_goal, q_value_iteration
 
 
-def build_mdp(cfg: dict) -> TabularMDP:
-  """The MDP of a config's [mdp] section (parsing the maze file: errors come before any
+def build_mdp(mdp: MDPSpec) -> TabularMDP:
+  """The MDP of a sweep's [mdp] (parsing the maze file: errors come before any
   compilation)."""
-  if cfg["kind"] == "chain":
-    return chain(cfg["n_states"], cfg["edge_reward"])
-  if cfg["kind"] == "layout":
-    return layout_grid_maze(cfg["maze"], bump_reward=cfg["bump_reward"],
-                            goal_reward=cfg["goal_reward"])
-  return grid_maze(cfg["maze"], bump_reward=cfg["bump_reward"], goal_reward=cfg["goal_reward"])
+  if mdp.kind == "chain":
+    return chain(mdp.n_states, mdp.edge_reward)
+  if mdp.kind == "layout":
+    return layout_grid_maze(mdp.maze, bump_reward=mdp.bump_reward, goal_reward=mdp.goal_reward)
+  return grid_maze(mdp.maze, bump_reward=mdp.bump_reward, goal_reward=mdp.goal_reward)
 
 
-def load_task(cfg: dict):
-  """What a config names, loaded and checked: the MDP, the maze's MazeLayout, or an
+def load_task(spec: Spec):
+  """What a sweep names, loaded and checked: the MDP, the maze's MazeLayout, or an
   adapter's env (its suite imported, its name checked)."""
-  if cfg["experiment"]["kind"] == "env_learning":
+  if spec.kind == "env_learning":
     from softdmp_jax.envs.adapters.gymnax import GymnaxEnv
 
     try:
-      return GymnaxEnv(gymnax_options(cfg["env"]))
+      return GymnaxEnv(spec.env)
     except (ImportError, ValueError) as err:
-      raise ConfigError(f"{cfg['experiment']['name']}: env: {err}") from None
-  if cfg["experiment"]["kind"] == "maze_learning":
+      raise ConfigError(f"{spec.name}: env: {err}") from None
+  if spec.kind == "maze_learning":
     from softdmp_jax.envs.layout import check_reachable, load_layout
 
-    layout = load_layout(cfg["env"]["maze"])
-    check_reachable(layout, cfg["env"]["goal_reach"])
+    layout = load_layout(spec.maze)
+    check_reachable(layout, spec.env.goal_reach)
     return layout
-  return build_mdp(cfg["mdp"])
+  return build_mdp(spec.mdp)
 
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
-  """A checked sweep, ready to train: its configs (several only for maze sweeps run as one
+  """A checked sweep, ready to train: its specs (several only for maze sweeps run as one
   program), what each one names (TabularMDP or MazeLayout), each one's results folder, and
-  the folder of the shared checkpoints (the config's own for one, results/A+B/ for a joint
+  the folder of the shared checkpoints (the sweep's own for one, results/A+B/ for a joint
   run)."""
 
-  cfgs: list
+  specs: list
   tasks: list
   folders: list
   work: ResultsFolder
 
   @property
   def kind(self) -> str:
-    return self.cfgs[0]["experiment"]["kind"]
+    return self.specs[0].kind
 
 
-def prepare(cfgs: list[dict], out_root: str | pathlib.Path = "results") -> Plan:
-  """Stage one: check the configs together and load their inputs. Raises ConfigError
-  (configs that cannot run as one program), MazeFormatError, LayoutError or
-  FileNotFoundError (an input they name), each with one message."""
-  cfgs = list(cfgs)
-  if not cfgs:
+def prepare(specs: list[Spec | dict], out_root: str | pathlib.Path = "results") -> Plan:
+  """Stage one: check the sweeps together and load their inputs. A resolved config dict
+  becomes its Spec here (config.build_spec). Raises ConfigError (sweeps that cannot run as
+  one program), MazeFormatError, LayoutError or FileNotFoundError (an input they name),
+  each with one message."""
+  specs = [s if isinstance(s, Spec) else build_spec(s) for s in specs]
+  if not specs:
     raise ConfigError("no sweep config given")
-  if len(cfgs) > 1:
-    problem = joint_problem(cfgs)
+  if len(specs) > 1:
+    problem = joint_problem(specs)
     if problem:
       raise ConfigError(f"these sweeps cannot run as one program: {problem}")
   root = pathlib.Path(out_root)
-  folders = [ResultsFolder(root / c["experiment"]["name"]) for c in cfgs]
-  work = folders[0] if len(cfgs) == 1 else ResultsFolder(
-      root / "+".join(c["experiment"]["name"] for c in cfgs))
-  return Plan(cfgs, [load_task(c) for c in cfgs], folders, work)
+  folders = [ResultsFolder(root / s.name) for s in specs]
+  work = folders[0] if len(specs) == 1 else ResultsFolder(
+      root / "+".join(s.name for s in specs))
+  return Plan(specs, [load_task(s) for s in specs], folders, work)
 
 
 def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
@@ -113,40 +115,41 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
   Interrupted (Ctrl-C, SIGTERM), it writes what it has (partial files, see deep.sweep)
   and raises KeyboardInterrupt."""
   paths = [f.path for f in plan.folders]
-  if resume and all(f.finished_with(c) for f, c in zip(plan.folders, plan.cfgs)):
+  if resume and all(f.finished_with(s.resolved) for f, s in zip(plan.folders, plan.specs)):
     log(f"{', '.join(map(str, paths))}: already finished with the same config; nothing to "
         "resume")
     return paths
-  if plan.kind not in DEEP_KINDS and jax.process_index() != 0:
+  deep = plan.specs[0].deep
+  if not deep and jax.process_index() != 0:
     log(f"process {jax.process_index()}: {plan.kind} sweeps run whole on process 0")
     return paths
-  if resume and plan.kind in DEEP_KINDS:  # before begin() rewrites the folders
+  if resume and deep:  # before begin() rewrites the folders
     from softdmp_jax.checkpoint import SweepCheckpoints
 
-    SweepCheckpoints(plan.work.checkpoints, {}).check_within(plan.cfgs[0]["learning"])
+    SweepCheckpoints(plan.work.checkpoints, {}).check_within(plan.specs[0].learner)
   started, t0 = dt.datetime.now(dt.timezone.utc), time.perf_counter()
-  for f, c in zip(plan.folders, plan.cfgs):
-    f.begin(c)
+  for f, s in zip(plan.folders, plan.specs):
+    f.begin(s.resolved)
   with sigterm_as_ctrl_c():
-    if plan.kind in DEEP_KINDS:
+    if deep:
       from softdmp_jax.deep.sweep import run_maze_learning
 
       agents, timing, interrupted = run_maze_learning(
-          plan.cfgs, plan.tasks, plan.folders, plan.work, progress=progress, log=log,
+          plan.specs, plan.tasks, plan.folders, plan.work, progress=progress, log=log,
           resume=resume)
       extras = None if agents is None else [  # reported even when interrupted
-          _report_deep(c, task, f, a, timing, interrupted, log)
-          for c, task, f, a in zip(plan.cfgs, plan.tasks, plan.folders, agents)]
+          _report_deep(s, task, f, a, timing, interrupted, log)
+          for s, task, f, a in zip(plan.specs, plan.tasks, plan.folders, agents)]
     else:
       runner = {"qvi": _run_qvi, "tabular_learning": _run_tabular_learning}[plan.kind]
-      extras = [runner(plan.cfgs[0], plan.tasks[0], plan.folders[0].path, progress, log)]
+      extras = [runner(plan.specs[0], plan.tasks[0], plan.folders[0].path, progress, log)]
       interrupted = False
   if interrupted:
     raise KeyboardInterrupt
   if extras is None:  # another process of a multi-process run: process 0 finishes it
     return paths
   wall = time.perf_counter() - t0
-  keep = plan.kind in DEEP_KINDS and plan.cfgs[0]["learning"]["keep_checkpoint"]
+  keep = deep and plan.specs[0].checkpoints.keep
   for f, extra in zip(plan.folders, extras):
     f.finish(started, wall, extra, keep_checkpoint=keep and f is plan.work)
   if plan.work not in plan.folders:  # a joint run's shared checkpoints and shards
@@ -158,14 +161,14 @@ def execute(plan: Plan, progress: bool = True, log=print, resume: bool = False
   return paths
 
 
-def _report_deep(cfg, task, folder: ResultsFolder, agents: dict, timing: dict,
+def _report_deep(spec: Spec, task, folder: ResultsFolder, agents: dict, timing: dict,
                  interrupted: bool, log) -> dict:
   """A deep sweep's agents.npz (agents.partial.npz if interrupted), summary, claims and
   figures; returns its manifest's extra."""
   agents_name = f"agents{folder.stem(interrupted)}.npz"
   results.save_npz(folder / agents_name, **agents)
-  best, figures = report.draw_report(cfg, task.name, folder.path, agents, timing["steps_done"],
-                                     interrupted, log)
+  best, figures = report.draw_report(spec.resolved, task.name, folder.path, agents,
+                                     timing["steps_done"], interrupted, log)
   log(f"  wrote {folder.path}/ (summary.csv, {', '.join([agents_name, *figures])})")
   extra = {"agent_steps": timing["agents"] * timing["steps_done"], "timing": timing,
            "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
@@ -177,26 +180,26 @@ def _report_deep(cfg, task, folder: ResultsFolder, agents: dict, timing: dict,
   return extra
 
 
-def run_sweep(cfg: dict, out_root: str | pathlib.Path = "results", progress: bool = True,
-              log=print, resume: bool = False) -> pathlib.Path:
-  """Run one resolved config; returns its results folder results/NAME/ (`execute`)."""
-  return execute(prepare([cfg], out_root), progress, log, resume)[0]
+def run_sweep(spec: Spec | dict, out_root: str | pathlib.Path = "results",
+              progress: bool = True, log=print, resume: bool = False) -> pathlib.Path:
+  """Run one sweep; returns its results folder results/NAME/ (`execute`)."""
+  return execute(prepare([spec], out_root), progress, log, resume)[0]
 
 
-def run_maze_sweeps(cfgs: list[dict], out_root: str | pathlib.Path = "results",
+def run_maze_sweeps(specs: list[Spec | dict], out_root: str | pathlib.Path = "results",
                     progress: bool = True, log=print, resume: bool = False) -> list[pathlib.Path]:
-  """Run one maze-learning config, or several as one batch of agents (each robot in its own
-  config's maze; every config gets the folder it would get alone). Returns the folders."""
-  return execute(prepare(cfgs, out_root), progress, log, resume)
+  """Run one maze-learning sweep, or several as one batch of agents (each robot in its own
+  sweep's maze; every sweep gets the folder it would get alone). Returns the folders."""
+  return execute(prepare(specs, out_root), progress, log, resume)
 
 
 # ---------------------------------------------------------------- QVI (Figs 1, 2, 5)
 
-def _run_qvi(cfg, mdp, out_dir, progress, log):
-  c = cfg["qvi"]
-  etas = np.asarray(c["eta"], np.float32)
-  solve = sharded(lambda e: q_value_iteration(mdp, e, c["gamma"], c["tol"], c["max_iters"]))
-  log(f"QVI on {mdp.name}: {len(etas)} etas, gamma={c['gamma']}, "
+def _run_qvi(spec: Spec, mdp, out_dir, progress, log):
+  c = spec.qvi
+  etas = np.asarray(c.eta, np.float32)
+  solve = sharded(lambda e: q_value_iteration(mdp, e, c.gamma, c.tol, c.max_iters))
+  log(f"QVI on {mdp.name}: {len(etas)} etas, gamma={c.gamma}, "
       f"{len(jax.devices())} device(s)")
   t = time.perf_counter()
   res = jax.device_get(solve(jnp.asarray(etas)))
@@ -206,7 +209,7 @@ def _run_qvi(cfg, mdp, out_dir, progress, log):
     # what acting greedily on each fixed point does from the start (the `greedy` reading)
     greedy = jax.jit(jax.vmap(lambda q: greedy_steps_to_goal(mdp, q, mdp.num_states)))
     steps = np.asarray(greedy(jnp.asarray(res.q)))
-  rows, figures = report.qvi_report(cfg, mdp, out_dir, etas, res, steps)
+  rows, figures = report.qvi_report(spec.resolved, mdp, out_dir, etas, res, steps)
   if not all(r["converged"] for r in rows):
     log("  warning: some etas hit max_iters before tol; see summary.csv")
   log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, {', '.join(figures)})")
@@ -215,42 +218,42 @@ def _run_qvi(cfg, mdp, out_dir, progress, log):
 
 # ---------------------------------------------------------- tabular learning (Fig 3)
 
-def _hparams(method, runs, seeds, learning):
+def _hparams(method, runs, seeds, defaults):
   """Stack the group's (run x seed) hyperparameters into one batch. Each value comes from the
   first of `keys` a run sets, else `default`."""
   def rep(*keys, default=None):
-    first = lambda r: next((r[k] for k in keys if r.get(k) is not None), default)
+    first = lambda r: next((getattr(r, k) for k in keys if getattr(r, k) is not None), default)
     return np.repeat([first(r) for r in runs], seeds).astype(np.float32)
 
-  alpha = rep("alpha", default=learning["alpha"])
-  gamma = rep("gamma", default=learning["gamma"])
-  eps = rep("epsilon", default=learning["epsilon"])
+  d = defaults
+  alpha = rep("alpha", default=d.alpha)
+  gamma = rep("gamma", default=d.gamma)
+  eps = rep("epsilon", default=d.epsilon)
   if method == "sql":
     return TabularHParams.sql(rep("eta"), alpha, gamma, eps)
   return TabularHParams.maxpain(
-      rep("eta_plus"), rep("eta_minus"), alpha,
-      rep("alpha_minus", "alpha", default=learning["alpha"]), gamma,
-      rep("gamma_minus", "gamma", default=learning["gamma"]), eps)
+      rep("eta_plus"), rep("eta_minus"), alpha, rep("alpha_minus", "alpha", default=d.alpha),
+      gamma, rep("gamma_minus", "gamma", default=d.gamma), eps)
 
 
-def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
-  learning = cfg["learning"]
-  seeds = learning["seeds"]
+def _run_tabular_learning(spec: Spec, mdp, out_dir, progress, log):
+  seeds = spec.seeds.count
   groups = defaultdict(list)
-  for i, run in enumerate(cfg["run"]):
-    groups[learner_of(run["method"])].append((i, run))
+  for i, run in enumerate(spec.runs):
+    groups[learner_of(run.method)].append((i, run))
   n_dev = batch_mesh().size
-  log(f"tabular learning on {mdp.name}: {len(cfg['run'])} configurations x {seeds} seeds, "
-      f"{learning['n_steps']} steps each, {len(groups)} compiled program(s), {n_dev} device(s)")
+  n_steps = next(iter(spec.learner.values())).n_steps
+  log(f"tabular learning on {mdp.name}: {len(spec.runs)} configurations x {seeds} seeds, "
+      f"{n_steps} steps each, {len(groups)} compiled program(s), {n_dev} device(s)")
   # Seed j uses the same key in every configuration (common random numbers).
-  seed_keys = sweep_seed_keys(learning)
+  seed_keys = sweep_seed_keys(spec.seeds)
   per_run = {}
   steps_done, t_learn = 0, 0.0
   for method, members in groups.items():
     runs = [r for _, r in members]
-    tcfg = tabular_config(learning, method)
+    tcfg = spec.learner[method]
     trainer = make_train(mdp, tcfg)
-    hp = _hparams(method, runs, seeds, learning)
+    hp = _hparams(method, runs, seeds, spec.defaults)
     keys = jnp.tile(seed_keys, len(runs))
     (hp, keys), n = pad_batch((hp, keys), n_dev)
     init = sharded(trainer.init)
@@ -278,7 +281,7 @@ def _run_tabular_learning(cfg, mdp, out_dir, progress, log):
     log(f"  {method}: {n} agents in {dt_group:.1f} s "
         f"({n * tcfg.n_steps / dt_group / 1e6:.2f} M agent-steps/s incl. compilation)")
 
-  report.tabular_report(cfg, mdp.name, out_dir, per_run)
+  report.tabular_report(spec.resolved, mdp.name, out_dir, per_run)
   log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, learning_curves.png, groups/)")
   return {"agent_steps": steps_done, "learning_wall_s": round(t_learn, 3),
           "figures": ["learning_curves.png"]}
@@ -288,7 +291,7 @@ def _save_group(path, state, n, runs, seeds):
   """Write one compiled group's results; returns its episode records on the host."""
   rec = jax.device_get(state.records)
   cut = lambda x: np.asarray(x)[:n]
-  results.save_npz(path, labels=np.asarray([r["label"] for r in runs]), seeds=seeds,
+  results.save_npz(path, labels=np.asarray([r.label for r in runs]), seeds=seeds,
                    steps=cut(state.steps), q=cut(state.q), length=cut(rec.length),
                    ret=cut(rec.ret), success=cut(rec.success), count=cut(rec.count))
   return rec

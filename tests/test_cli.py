@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from softdmp_jax import cli
-from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config
+from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config, load_spec
 
 
 @pytest.mark.parametrize("override, fragment", [
@@ -55,9 +55,9 @@ def test_maze_learning_config_checks(tmp_path, capsys):
     load_config("smoke_maze", ["run=[{method='sql', eta=0.0, epsilon=1.5}]"])
   # a run's own final epsilon reaches its agents' hyperparameters; the others keep [learning]'s
   from softdmp_jax.deep.sweep import grid_hparams
-  two = load_config("smoke_maze", ["learning.epsilon=0.05", "run=[{method='sql', eta=0.0}, "
-                                   "{label='eps', method='sql', eta=0.0, epsilon=0.2}]"])
-  hp = grid_hparams(two["run"], 2, two["learning"])
+  two = load_spec("smoke_maze", ["learning.epsilon=0.05", "run=[{method='sql', eta=0.0}, "
+                                 "{label='eps', method='sql', eta=0.0, epsilon=0.2}]"])
+  hp = grid_hparams(two.runs, 2, two.defaults)
   np.testing.assert_allclose(hp.epsilon, [0.05, 0.05, 0.2, 0.2])
   code = cli.main(["sweep", "smoke_maze", "--set", "env.maze='no_such_maze'", "--out",
                    str(tmp_path)])
@@ -81,10 +81,10 @@ def test_joint_sweeps_must_share_one_program(tmp_path, capsys, configs, fragment
 def test_fig7_mazes_may_run_jointly():
   from softdmp_jax.config import joint_problem
 
-  cfgs = [load_config(m) for m in ("umaze", "tmaze", "three_room")]
-  assert joint_problem(cfgs) is None  # three-room's own alpha is a per-agent leaf
-  cfgs[2]["learning"]["n_steps"] = 100
-  assert "learning.n_steps differs" in joint_problem(cfgs)
+  specs = [load_spec(m) for m in ("umaze", "tmaze", "three_room")]
+  assert joint_problem(specs) is None  # three-room's own alpha is a per-agent leaf
+  specs[2] = load_spec("three_room", ["learning.n_steps=1000"])
+  assert "learning.n_steps differs" in joint_problem(specs)
 
 
 def test_cli_rejects_malformed_maze_before_running(tmp_path, capsys):
@@ -123,12 +123,16 @@ def test_list_shows_shipped_sweeps(capsys):
 
 def test_fast_grids_of_the_three_mazes_run_as_one_program(capsys):
   """The fast task's grids differ only in their maze: any of them run as one batch (the
-  documented GPU command pairs two). --dry-run checks the configs and loads the mazes."""
+  documented GPU command pairs two). --dry-run checks the configs, loads the mazes and sizes
+  the joint grid's state."""
   assert cli.main(["sweep", "umaze_fast_grid", "tmaze_fast_grid", "three_room_fast_grid",
                    "--dry-run"]) == 0
-  cfgs = json.loads(capsys.readouterr().out)
+  out = capsys.readouterr()
+  cfgs = json.loads(out.out)
   assert [c["env"]["maze"] for c in cfgs] == ["umaze", "tmaze", "three_room"]
   assert {len(c["run"]) for c in cfgs} == {6}
+  # 180 agents x (two buffers of 80,000 at 8x8 for the softDMP-sep rows, one for the rest)
+  assert "180 agents): fits an 80 GB H100" in out.err and "GiB on one device" in out.err
 
 
 def test_a_config_extends_another():
@@ -277,7 +281,7 @@ def test_bench_config_times_the_sweeps_own_program():
   from softdmp_jax.bench.env import config_task
   from softdmp_jax.sweeps import prepare
 
-  cfgs = [load_config(c, ["learning.seeds=1"]) for c in ("umaze_fast_grid", "tmaze_fast_grid")]
+  cfgs = [load_spec(c, ["learning.seeds=1"]) for c in ("umaze_fast_grid", "tmaze_fast_grid")]
   layouts = prepare(cfgs).tasks
   setup = config_setup(cfgs, layouts, steps=7, ls_iterations=5)
   assert len(setup.keys) == 12 and setup.hp.epsilon.shape == (12,)  # 2 mazes x 6 runs x 1 seed
@@ -344,7 +348,7 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
   dataclass's default, and a config's values build the same dataclass (issue 16)."""
   import dataclasses
 
-  from softdmp_jax.config import deep_config, schemas
+  from softdmp_jax.config import build_spec, schemas
   from softdmp_jax.deep.agent import DeepConfig
   from softdmp_jax.envs.maze_env import MazeOptions
   from softdmp_jax.options import settable
@@ -358,10 +362,10 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
       assert keys[f.name].default == default, (cls.__name__, f.name)
   assert {"conv", "conv_features", "timestep", "hfov"} <= set(maze["env"]) | set(maze["learning"])
   cfg = load_config("umaze", ["learning.conv='lax'", "learning.conv_features=[8, 4]"])
-  dc = deep_config(cfg["learning"])
+  dc = build_spec(cfg).learner
   assert dc.conv == "lax" and dc.conv_features == (8, 4) and dc.n_steps == 15_000
-  assert dataclasses.replace(dc, conv="auto", conv_features=(16, 16)) == deep_config(
-      load_config("umaze")["learning"])
+  assert dataclasses.replace(dc, conv="auto", conv_features=(16, 16)) == load_spec(
+      "umaze").learner
   with pytest.raises(ConfigError, match=r"env.control_period \(0.2\) must be a multiple of "
                      r"env.timestep"):
     load_config("umaze", ["env.timestep=0.03"])
@@ -647,9 +651,10 @@ def test_seed_ranges_and_method_selection(capsys):
   import jax
 
   from softdmp_jax.random import sweep_seed_keys
+  from softdmp_jax.spec import Seeds
 
-  ten = jax.random.key_data(sweep_seed_keys({"seed": 3, "seeds": 10}))
-  later = jax.random.key_data(sweep_seed_keys({"seed": 3, "seeds": 4, "first_seed": 5}))
+  ten = jax.random.key_data(sweep_seed_keys(Seeds(10, root=3)))
+  later = jax.random.key_data(sweep_seed_keys(Seeds(4, root=3, first=5)))
   np.testing.assert_array_equal(ten[5:9], later)
   assert not np.array_equal(ten[:4], later)
   cfg = load_config("umaze", ["learning.first_seed=5"], methods=["dmp", "softdmp_sep"])

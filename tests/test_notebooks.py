@@ -35,16 +35,17 @@ def test_committed_notebooks_carry_their_outputs(path):
 
 def test_readme_python_example_runs():
   """The README's Python examples (top-level names only) run as printed, in order, in one
-  namespace: the operators and QVI, then deep agents on gymnax's Catch."""
+  namespace: the operators and QVI, deep agents on gymnax's Catch, then a sweep's spec."""
   readme = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
   blocks = [b.split("```", 1)[0] for b in readme.split("```python\n")[1:]]
-  assert len(blocks) == 2
+  assert len(blocks) == 3
   assert "import softdmp_jax as sd" in blocks[0]
   namespace = {}
   for block in blocks:
     assert "from softdmp_jax." not in block
     exec(compile(block, "README.md", "exec"), namespace)
   assert namespace["state"].episodes.success.shape[0] == 8
+  assert namespace["spec"].learner.robots == 8 and namespace["spec"].seeds.count == 2
 
 
 def test_top_level_api_and_quiet_import():

@@ -19,7 +19,7 @@ from softdmp_jax.analysis.summaries import (MIN_SUCCESS, best_per_method, eta_te
                                             own_last_quarter, past_record_warning,
                                             per_seed_rows, plotted_episodes, split_runs,
                                             summarize)
-from softdmp_jax.config import DEEP_KINDS
+from softdmp_jax.spec import DEEP_KINDS
 from softdmp_jax.envs.layout import load_layout
 from softdmp_jax.results import DIAG_FIELDS, EPISODE_FIELDS
 

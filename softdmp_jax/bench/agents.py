@@ -92,29 +92,28 @@ def _physics(solver: str | None, ls_iterations: int | None, timestep: float | No
   return physics
 
 
-def config_setup(cfgs: list[dict], layouts: list, steps: int, conv: str | None = None,
+def config_setup(specs: list, layouts: list, steps: int, conv: str | None = None,
                  ls_iterations: int | None = None, solver: str | None = None,
                  timestep: float | None = None) -> Setup:
-  """The program of sweep configs run as one batch (`softdmp sweep A B`; `layouts`: the mazes
+  """The program of sweeps (spec.Spec) run as one batch (`softdmp sweep A B`; `layouts`: the mazes
   `sweeps.prepare` loaded for them): their env, agents,
   network, buffers and robots per agent, so that the step timed is the grid's own. Only the
   chunk is `steps` long and the modules learn from 64 transitions on (not min_replay), so
   that every timed update is live; conv, ls_iterations and a solver preset, if given,
   replace the config's."""
-  from softdmp_jax.config import deep_config
   from softdmp_jax.deep.sweep import build_grid
 
   physics = _physics(solver, ls_iterations, timestep)
-  cfgs = [{**c, "env": {**c["env"], **physics}} for c in cfgs]
-  grid = build_grid(cfgs, layouts, log=lambda *a: None)
-  learning = cfgs[0]["learning"]
-  cfg = dataclasses.replace(deep_config(learning), n_steps=steps, chunk_steps=steps,
-                            min_replay=min(64, learning["buffer_size"]),
-                            min_replay_negative=0, conv=conv or learning["conv"])
-  env = cfgs[0]["env"]
+  specs = [dataclasses.replace(s, env=dataclasses.replace(s.env, **physics)) for s in specs]
+  grid = build_grid(specs, layouts, log=lambda *a: None)
+  learner = specs[0].learner
+  cfg = dataclasses.replace(learner, n_steps=steps, chunk_steps=steps,
+                            min_replay=min(64, learner.buffer_size),
+                            min_replay_negative=0, conv=conv or learner.conv)
+  env = specs[0].env
   return Setup(grid.env, cfg, grid.hp, grid.keys,
-               {"maze": grid.name, "image": env["image_height"], "beams": env["n_beams"],
-                "solver": solver or "config"})
+               {"maze": grid.name, "image": env.image_size[0] if env.image_size else 0,
+                "beams": env.n_beams, "solver": solver or "config"})
 
 
 def measure(setup: Setup) -> tuple[dict, Prepared]:
@@ -229,21 +228,21 @@ def _variant(row: dict) -> str:
 
 
 def main(args, plan=None) -> int:
-  """plan: checked sweep configs (`--config`, `sweeps.prepare`): time their grid's own
-  program instead of the benchmark's."""
+  """plan: checked sweeps (`--config`, `sweeps.prepare`): time their grid's own program
+  instead of the benchmark's."""
   started = dt.datetime.now(dt.timezone.utc)
   info = results.device_info()
   quick = args.quick
   steps = args.steps or (50 if quick else 500)
   if plan:
-    cfgs = plan.cfgs
+    specs = plan.specs
     variants = [(c, sol, ls, ts, None) for c in (args.conv or [None])
                 for sol in (args.solver or [None]) for ls in args.ls_iterations
                 for ts in args.timesteps or [None]]
-    make = lambda conv, sol, ls, ts, _: config_setup(cfgs, plan.tasks, steps, conv, ls,
+    make = lambda conv, sol, ls, ts, _: config_setup(specs, plan.tasks, steps, conv, ls,
                                                       sol, ts)
     print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: the "
-          f"program of {' + '.join(c['experiment']['name'] for c in cfgs)}, {steps} steps")
+          f"program of {' + '.join(s.name for s in specs)}, {steps} steps")
   else:
     agents = args.agents or (4 if quick else 85)
     image = 8 if quick else 32
@@ -258,7 +257,7 @@ def main(args, plan=None) -> int:
     print(f"bench agents on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: "
           f"{maze}, {agents} agents, {steps} steps, camera {image}x{image}, {beams} "
           f"beams, buffers of {buffer_size}")
-  grid_steps = args.grid_steps or (plan.cfgs[0]["learning"]["n_steps"] if plan else 100_000)
+  grid_steps = args.grid_steps or (plan.specs[0].learner.n_steps if plan else 100_000)
   rows, first = [], None
   # the first variant is the one reported; the others are baselines, each with its ratio
   for variant in variants:

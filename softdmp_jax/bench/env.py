@@ -7,6 +7,7 @@ The paper's simulator is real-time Gazebo: about 5 control steps per second per 
 """
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import pathlib
 import time
@@ -26,8 +27,9 @@ def _tree_bytes(tree) -> int:
   return int(sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)))
 
 
-def measure(env, batch: int, steps: int, seed: int = 0) -> dict:
-  """Env-steps/s of `batch` robots for `steps` control steps under random actions."""
+def measure(env, batch: int, steps: int, seed: int = 0, profile_dir=None) -> dict:
+  """Env-steps/s of `batch` robots for `steps` control steps under random actions.
+  profile_dir: also trace one more run there and add its slowest kernels ("profile")."""
   reset = jax.jit(jax.vmap(env.reset))
 
   def run(state, key):
@@ -52,7 +54,15 @@ def measure(env, batch: int, steps: int, seed: int = 0) -> dict:
   mem = compiled.memory_analysis()
   temp = getattr(mem, "temp_size_in_bytes", None) if mem is not None else None
   state_bytes = _tree_bytes(state)
-  return {"batch": batch, "steps": steps, "compile_s": compile_s, "run_s": best,
+  profile = None
+  if profile_dir is not None:
+    from softdmp_jax.bench import profiling
+
+    profiling.trace(lambda: compiled(state, jax.random.key(9)), profile_dir)
+    views = profiling.top_kernels(profile_dir, n=30)
+    print(profiling.format_table(views, per=steps), flush=True)
+    profile = {"steps": steps, "views": views}
+  return {"profile": profile, "batch": batch, "steps": steps, "compile_s": compile_s, "run_s": best,
           "env_steps_per_s": batch * steps / best, "state_bytes_per_env": state_bytes / batch,
           "temp_bytes_per_env": (temp / batch) if temp else None,
           "vs_gazebo_per_robot": batch * steps / best / GAZEBO_STEPS_PER_S}
@@ -99,10 +109,11 @@ def task_horizon(maze: str, gamma=(0.9, 0.99), **options) -> dict:
 
 
 def solver_accuracy(maze: str, caps, n_paths: int = 8, task: dict | None = None,
-                    timesteps=(None,)) -> list[dict]:
+                    timesteps=(None,), solvers=("default",)) -> list[dict]:
   """How far float32 MJX drifts with each line-search cap in `caps` and physics timestep in
   `timesteps` (None: the task's; the other solver settings the defaults, or `task`'s), on
-  `n_paths` wall-pressing paths of 320 control steps: the max |qpos| error per path, after
+  `n_paths` wall-pressing paths of 320 control steps, for each preset of `solvers`
+  (envs.solvers.SOLVERS): the max |qpos| error per path, after
   each control step, against the float64 C engine and against MJX at MuJoCo's own settings
   (both at the task's timestep), and the fraction of steps whose collision flag agrees with
   the C engine's contacts. task: MazeOptions keywords (a config's speed and control period)."""
@@ -119,11 +130,13 @@ def solver_accuracy(maze: str, caps, n_paths: int = 8, task: dict | None = None,
   at_mujoco = reference.mjx_roller(mujoco_env)
   mjx_ref = [np.asarray(at_mujoco(p).data.qpos) for p in paths]
   rows = []
-  for timestep, cap in [(dt_, c) for dt_ in timesteps for c in caps]:
-    physics = {"ls_iterations": cap, **({} if timestep is None else {"timestep": timestep})}
+  for solver, timestep, cap in [(s, dt_, c) for s in solvers for dt_ in timesteps
+                                for c in caps]:
+    physics = {**SOLVERS[solver], "ls_iterations": cap,
+               **({} if timestep is None else {"timestep": timestep})}
     env = make_env(maze, **{**kw, **physics})
     roll = reference.mjx_roller(env)
-    row = {"maze": maze, "ls_iterations": cap, "timestep": env.options.timestep,
+    row = {"maze": maze, "solver": solver, "ls_iterations": cap, "timestep": env.options.timestep,
            "reference_timestep": base.options.timestep, "vs_c": [], "vs_mjx_mujoco": [],
            "flag_agree": []}
     for p, (c_q, c_contact), m_q in zip(paths, c_ref, mjx_ref):
@@ -132,7 +145,7 @@ def solver_accuracy(maze: str, caps, n_paths: int = 8, task: dict | None = None,
       row["vs_c"].append(float(np.abs(q - c_q).max()))
       row["vs_mjx_mujoco"].append(float(np.abs(q - m_q).max()))
       row["flag_agree"].append(float(np.mean(np.asarray(out.info["collision"]) == c_contact)))
-    print(f"  timestep {env.options.timestep:g} s, line-search cap {cap:3d}: max |qpos| error "
+    print(f"  {solver}, timestep {env.options.timestep:g} s, line-search cap {cap:3d}: max |qpos| error "
           f"vs C {max(row['vs_c']):.2e}, vs MJX at "
           f"MuJoCo's settings {max(row['vs_mjx_mujoco']):.2e} (per path: "
           f"{', '.join(f'{v:.1e}' for v in row['vs_mjx_mujoco'])}); collision flag agrees with "
@@ -142,24 +155,22 @@ def solver_accuracy(maze: str, caps, n_paths: int = 8, task: dict | None = None,
   return rows
 
 
-def config_task(cfg: dict) -> dict:
-  """The MazeOptions keywords of a sweep config's [env] but its sensors (the benchmark sets
-  its own): its speed, control period, physics solver, episode length."""
-  from softdmp_jax.config import maze_options
-
-  opts = maze_options(cfg["env"])
-  return {k: v for k, v in opts.items() if k not in ("image_size", "obs_keys", "final_obs")}
+def config_task(spec) -> dict:
+  """The MazeOptions keywords of a maze sweep's env (spec.Spec) but its sensors (the
+  benchmark sets its own): its speed, control period, physics solver, episode length."""
+  return {f.name: getattr(spec.env, f.name) for f in dataclasses.fields(spec.env)
+          if f.name not in ("image_size", "obs_keys", "final_obs")}
 
 
-def main(args, cfg: dict | None = None) -> int:
-  """cfg: a sweep config (`--config`), whose maze and task the benchmark uses."""
+def main(args, spec=None) -> int:
+  """spec: a maze sweep (`--config`), whose maze and task the benchmark uses."""
   quick = args.quick
   started = dt.datetime.now(dt.timezone.utc)
   info = results.device_info()
-  maze = cfg["env"]["maze"] if cfg else (args.maze or "umaze")
-  task = config_task(cfg) if cfg else {}
+  maze = spec.maze if spec else (args.maze or "umaze")
+  task = config_task(spec) if spec else {}
   print(f"bench env on {info['platform']} ({info['kind']}), {started:%Y-%m-%d}: {maze}"
-        + (f", the task of {cfg['experiment']['name']}" if cfg else ""))
+        + (f", the task of {spec.name}" if spec else ""))
   on_cpu = info["platform"] == "cpu"
   batches = args.batches or ([1, 64] if quick else ([1, 16, 256, 1024] if on_cpu else
                                                      [1, 256, 4096, 16384, 32768]))
@@ -171,7 +182,10 @@ def main(args, cfg: dict | None = None) -> int:
     for solver in args.solver or ["default"]:  # the first is reported, the rest baselines
       env = make_env(maze, **{**task, **opts, **SOLVERS[solver]})
       for b in batches:
-        r = measure(env, b, steps)
+        # the reported physics' largest lidar batch is the one traced
+        traced = (args.profile and sensors_name == "lidar" and b == batches[-1]
+                  and solver == (args.solver or ["default"])[0])
+        r = measure(env, b, steps, profile_dir=args.profile if traced else None)
         r["sensors"], r["solver"] = sensors_name, solver
         r["physics"] = {k: getattr(env.options, k) for k in (
             "solver", "solver_loop", "iterations", "ls_iterations", "ls_unroll", "tolerance",
@@ -186,7 +200,7 @@ def main(args, cfg: dict | None = None) -> int:
               f"env-steps/s (compile {r['compile_s']:.1f} s, state "
               f"{r['state_bytes_per_env'] / 1e3:.1f} kB/env){ratio}", flush=True)
   report = {"date": f"{started:%Y-%m-%d}", "device": info, "maze": maze,
-            "config": cfg["experiment"]["name"] if cfg else None, "task": task, "rows": rows}
+            "config": spec.name if spec else None, "task": task, "rows": rows}
   if args.random_walk:
     caps = (50, 100) if quick else (500, 1000, 2000)
     report["random_walk"] = [random_walk_success(m, 16 if quick else args.walkers, caps)
@@ -197,7 +211,7 @@ def main(args, cfg: dict | None = None) -> int:
   if args.accuracy:
     caps = [c for c in args.ls_iterations if c is not None] or [20, 8, 5]
     report["accuracy"] = solver_accuracy(maze, caps, 2 if quick else 8, task,
-                                         args.timesteps or (None,))
+                                         args.timesteps or (None,), args.solver or ("default",))
   if args.random_walk:
     report["horizon"] = [task_horizon(m, **task) for m in ("umaze", "tmaze", "three_room")]
     for r in report["horizon"]:

@@ -43,29 +43,32 @@ def rows() -> list[tuple[str, str, str, str]]:
                 f"({_device(tab)}, {r['all_devices']['speedup_vs_numpy']:.0f}x)",
                 f"{r['numpy']['agent_steps_per_s'] / 1e3:.1f} k agent-steps/s, Python loop",
                 "tabular_cpu.json"))
-  env = _load("env_gpu_h100_unroll.json")
+  env_json = "env_gpu_h100_default_cg.json"
+  env = _load(env_json)
   for sensors in ("lidar", "lidar+camera32"):
-    new = _row(env["rows"], sensors=sensors, solver="unroll")
-    old = _row(env["rows"], sensors=sensors, solver="default")
+    new = _row(env["rows"], sensors=sensors, solver="default")
+    old = _row(env["rows"], sensors=sensors, solver="rolled")
     out.append((f"MJX maze, {sensors.replace('camera32', '32x32 camera')}, batch "
                 f"{new['batch']:,}",
                 f"{new['env_steps_per_s'] / 1e6:.2f} M env-steps/s ({_device(env)})",
                 f"{old['env_steps_per_s'] / 1e6:.2f} M with the line search rolled; "
-                "Gazebo: 5 per robot", "env_gpu_h100_unroll.json"))
-  paper = _load("agents_gpu_h100_255_solver_loop.json")
-  r = _row(paper["rows"], solver="default")
-  out.append((f"deep agents, the paper's configuration, {r['agents']} agents (camera + lidar, "
-              "replay, one update a step)",
-              f"{r['step_ms']:.1f} ms per batched step ({_device(paper)}, line search rolled)",
-              "", "agents_gpu_h100_255_solver_loop.json"))
-  fast = _load("agents_gpu_h100_fast_grid_unroll.json")
-  new, old = _row(fast["rows"], solver="unroll"), _row(fast["rows"], solver="default")
-  out.append((f"deep agents, the fast task's U-maze grid, {new['agents']} agents x "
-              f"{new['robots']} robots",
-              f"{new['step_ms']:.1f} ms per batched step ({_device(fast)})",
+                "Gazebo: 5 per robot", env_json))
+  paper_json = "agents_gpu_h100_255_unroll.json"
+  paper = _load(paper_json)
+  new, old = _row(paper["rows"], solver="default"), _row(paper["rows"], solver="rolled")
+  out.append((f"deep agents, the paper's configuration, {new['agents']} agents (camera + "
+              "lidar, replay, one update a step)",
+              f"{new['step_ms']:.1f} ms per batched step ({_device(paper)})",
               f"{old['step_ms']:.1f} ms with the line search rolled "
-              f"({new['step_ms'] / old['step_ms']:.2f}x the time)",
-              "agents_gpu_h100_fast_grid_unroll.json"))
+              f"({new['step_ms'] / old['step_ms']:.2f}x the time)", paper_json))
+  fast_json = "agents_gpu_h100_fig7_fast_umaze_ls.json"
+  fast = _load(fast_json)
+  new, old = _row(fast["rows"], ls_iterations=5), _row(fast["rows"], ls_iterations=20)
+  out.append((f"deep agents, the pre-registered fast-task U-maze grid (`fig7/fast_umaze`), "
+              f"{new['agents']} agents x {new['robots']} robots",
+              f"{new['step_ms']:.1f} ms per batched step ({_device(fast)})",
+              f"{old['step_ms']:.1f} ms at the probes' line-search cap of 20 "
+              f"({new['step_ms'] / old['step_ms']:.2f}x the time)", fast_json))
   return out
 
 

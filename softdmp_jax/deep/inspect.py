@@ -25,33 +25,40 @@ import numpy as np
 from softdmp_jax import operators as ops
 from softdmp_jax import results
 from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
-from softdmp_jax.config import deep_config
 from softdmp_jax.deep.agent import make_train, needs_separate_buffers
 from softdmp_jax.deep.sweep import build_grid
 from softdmp_jax.envs.layout import load_layout
 from softdmp_jax.parallel import pad_batch
+from softdmp_jax.spec import Spec
 
 STUCK_RUN = 20  # contact steps in a row that count as stuck (a hard turn escapes in 3-5)
 SAMPLE = 2048  # states per agent and kind (contact, free) the networks are evaluated at
 
 
-def restore(folder) -> tuple:
-  """(configs, grid, network, chunks done, state) of the newest checkpoint in
-  folder/checkpoint; CheckpointError, before anything compiles, if there is none."""
+def saved_configs(folder) -> list[dict]:
+  """The resolved configs of the sweeps whose checkpoint is in folder/checkpoint (a joint
+  run's several); CheckpointError if there is none. `config.build_spec` types them."""
   folder = pathlib.Path(folder)
-  path = folder / "checkpoint"
-  if not (path / "config.json").is_file():
+  path = folder / "checkpoint" / "config.json"
+  if not path.is_file():
     raise CheckpointError(f"{folder}: no checkpoint (run the sweep with "
                           "--set learning.keep_checkpoint=true to keep its last one)")
-  saved = json.loads((path / "config.json").read_text())
-  cfgs = saved["joint"] if "joint" in saved else [saved]
-  ckpt = SweepCheckpoints(path, saved)
+  saved = json.loads(path.read_text())
+  return saved["joint"] if "joint" in saved else [saved]
+
+
+def restore(folder, specs: list[Spec]) -> tuple:
+  """(grid, network, chunks done, state) of the newest checkpoint in folder/checkpoint, of
+  the sweeps `specs` (those of `saved_configs`); CheckpointError, before anything compiles,
+  if there is none."""
+  path = pathlib.Path(folder) / "checkpoint"
+  cfgs = [s.resolved for s in specs]
+  ckpt = SweepCheckpoints(path, {"joint": cfgs} if len(cfgs) > 1 else cfgs[0])
   step = ckpt.latest()
   if step is None:
     raise CheckpointError(f"{path}: no complete checkpoint")
-  grid = build_grid(cfgs, [load_layout(c["env"]["maze"]) for c in cfgs], log=lambda *_: None)
-  dcfg = deep_config(cfgs[0]["learning"])
-  trainer = make_train(grid.env, dcfg, separate_buffers=needs_separate_buffers(grid.hp.learner))
+  grid = build_grid(specs, [load_layout(s.maze) for s in specs], log=lambda *_: None)
+  trainer = make_train(grid.env, grid.spec.learner, separate_buffers=needs_separate_buffers(grid.hp.learner))
   # the batch as it was saved: padded to the device count of the run that saved it
   stored = next(iter(ckpt.manager.item_metadata(step).values())).shape[0]
   n = len(grid.labels)
@@ -62,7 +69,7 @@ def restore(folder) -> tuple:
     chunks, state = ckpt.restore(jax.jit(trainer.init)(keys, hp))
   finally:
     ckpt.close()
-  return cfgs, grid, trainer.network, chunks, state
+  return grid, trainer.network, chunks, state
 
 
 def _spread(q: np.ndarray) -> np.ndarray:
@@ -81,18 +88,18 @@ def _stuck_fraction(contact: np.ndarray) -> float:
   return stuck / contact.size
 
 
-def agent_rows(cfgs, grid, network, state) -> list[dict]:
+def agent_rows(grid, network, state) -> list[dict]:
   """One row per agent (see the module docstring)."""
-  robots = cfgs[0]["learning"]["robots"]
+  robots = grid.spec.learner.robots
   collision_reward = grid.env.options.collision_reward
   apply = jax.jit(jax.vmap(lambda p, o: jax.vmap(network.apply, (0, None))(p, o), (None, 0)))
   rep = jax.device_get(state.replay)
   rows = []
-  for part, c in zip(grid.parts, cfgs):
-    seeds = c["learning"]["seeds"]
+  for part, s in zip(grid.parts, grid.specs):
+    seeds = s.seeds.count
     for i in range(part.start, part.stop):
       j = i - part.start
-      run = c["run"][j // seeds]
+      run = s.runs[j // seeds]
       learner = int(grid.hp.learner[i])
       used = [0, 1] if learner == 2 else [0]
       size, ptr = rep.size[i], rep.ptr[i]
@@ -102,7 +109,7 @@ def agent_rows(cfgs, grid, network, state) -> list[dict]:
       take = lambda x: np.concatenate([x[i, b][o] for b, o in zip(used, order)])
       reward, action = take(rep.data["reward"]), take(rep.data["action"])
       contact = np.isclose(reward, collision_reward)
-      row = {"label": run["label"], "method": run["method"], "seed": c["learning"].get("first_seed", 0) + j % seeds,
+      row = {"label": run.label, "method": run.method, "seed": s.seeds.first + j % seeds,
              "step": int(state.t[i]), "transitions": int(len(reward)),
              "contact_frac": float(contact.mean()) if len(reward) else float("nan")}
       one_buffer = len(used) == 1 and len(reward) % robots == 0
@@ -137,12 +144,12 @@ COLUMNS = ("label", "method", "seed", "step", "transitions", "contact_frac", "st
            "q_contact", "q_free", "actions_contact", "actions_free")
 
 
-def inspect(folder, log=print) -> pathlib.Path:
-  """Write folder/walls.csv (one row per agent, COLUMNS) from the folder's checkpoint and
-  print one line per configuration; returns the CSV's path."""
+def inspect(folder, specs: list[Spec], log=print) -> pathlib.Path:
+  """Write folder/walls.csv (one row per agent, COLUMNS) from the folder's checkpoint of the
+  sweeps `specs` and print one line per configuration; returns the CSV's path."""
   folder = pathlib.Path(folder)
-  cfgs, grid, network, chunks, state = restore(folder)
-  rows = agent_rows(cfgs, grid, network, state)
+  grid, network, chunks, state = restore(folder, specs)
+  rows = agent_rows(grid, network, state)
   out = folder / "walls.csv"
   results.save_csv(out, [{k: r.get(k, "") for k in COLUMNS} for r in rows])
   log(f"{folder}: checkpoint after chunk {chunks}, {len(rows)} agents -> {out}")

@@ -30,49 +30,49 @@ from tqdm.auto import tqdm
 
 from softdmp_jax import distributed, results
 from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
-from softdmp_jax.config import deep_config, maze_options
 from softdmp_jax.deep import replay as rb
 from softdmp_jax.deep.agent import (DeepHParams, hparams_for, make_train,
                                    needs_separate_buffers, stack_hparams)
 from softdmp_jax.envs.base import Env
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.interrupts import StopAfterChunk
-from softdmp_jax.parallel import batch_mesh, check_fits, compile_sharded, pad_batch, sharded
+from softdmp_jax.parallel import (batch_mesh, check_fits, compile_sharded, pad_batch, sharded,
+                                  state_bytes)
 from softdmp_jax.policies import is_maxpain
 from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.results import AGENT_FIELDS, DIAG_FIELDS, EPISODE_FIELDS
 from softdmp_jax.results import ResultsFolder
+from softdmp_jax.spec import AgentDefaults, Run, Spec
 
-def build_env(env_cfg: dict, mazes=None):
-  """The env of a config's [env] section, with the transition's final observation on;
+def build_env(spec: Spec, mazes=None):
+  """The env of a maze sweep (its MazeOptions carry the transition's final observation);
   `mazes` (names, or the MazeLayouts a plan has loaded) makes one env of them instead of
-  [env].maze. An adapter's env that the plan has built (an env_learning sweep) is used
+  the spec's maze. An adapter's env that the plan has built (an env_learning sweep) is used
   as it is."""
   if mazes is not None and len(mazes) == 1 and isinstance(mazes[0], Env):
     return mazes[0]
-  return make_env(env_cfg["maze"] if mazes is None else mazes, **maze_options(env_cfg))
+  return make_env(spec.maze if mazes is None else mazes, options=spec.env)
 
 
-def grid_hparams(runs: list[dict], seeds: int, learning: dict, maze: int = 0) -> DeepHParams:
-  """The (run x seed) hyperparameters of a sweep; a run's own value wins over [learning].
-  maze: the sweep's index in an env of several mazes."""
+def grid_hparams(runs: tuple[Run, ...], seeds: int, defaults: AgentDefaults,
+                 maze: int = 0) -> DeepHParams:
+  """The (run x seed) hyperparameters of a sweep; a run's own value wins over [learning]'s
+  (`defaults`). maze: the sweep's index in an env of several mazes."""
   def pick(run, key, default):
-    return np.full(seeds, default if run.get(key) is None else run[key], np.float32)
+    return np.full(seeds, run.get(key, default), np.float32)
 
   etas = lambda run, *keys: {k: pick(run, k, None) for k in keys}
+  d = defaults
   hps = []
   for run in runs:  # the config has filled in dqn's and dmp's fixed etas
     hps.append(hparams_for(
-        run["method"], **(etas(run, "eta_plus", "eta_minus") if is_maxpain(run["method"])
-                          else etas(run, "eta")),
-        alpha=pick(run, "alpha", learning["alpha"]),
-        alpha_minus=pick(run, "alpha_minus", learning["alpha_minus"]),
-        gamma=pick(run, "gamma", learning["gamma"]),
-        gamma_plus=pick(run, "gamma", learning["gamma_plus"]),
-        gamma_minus=pick(run, "gamma_minus", learning["gamma_minus"]),
-        epsilon=pick(run, "epsilon", learning["epsilon"]), maze=maze,
-        behaviour=run.get("behaviour") or learning["behaviour"], tau0=learning["tau0"],
-        tau_k=learning["tau_k"]))
+        run.method, **(etas(run, "eta_plus", "eta_minus") if is_maxpain(run.method)
+                       else etas(run, "eta")),
+        alpha=pick(run, "alpha", d.alpha), alpha_minus=pick(run, "alpha_minus", d.alpha_minus),
+        gamma=pick(run, "gamma", d.gamma), gamma_plus=pick(run, "gamma", d.gamma_plus),
+        gamma_minus=pick(run, "gamma_minus", d.gamma_minus),
+        epsilon=pick(run, "epsilon", d.epsilon), maze=maze,
+        behaviour=run.get("behaviour", d.behaviour), tau0=d.tau0, tau_k=d.tau_k))
   return stack_hparams(hps)
 
 
@@ -96,12 +96,12 @@ def _agent_arrays(state, n, labels) -> dict:
 class Grid:
   """Every agent of one or several maze sweeps, laid out as one batch for one program.
 
-  cfgs: the sweeps (a joint run has several; they share [env] but the maze, and the
+  specs: the sweeps (a joint run has several; they share [env] but the maze, and the
   program's [learning] keys: config.joint_problem); env: one env of their mazes; hp, keys,
   labels: per agent, config after config, (run x seed) within one; parts: each config's
   slice of the batch; identity: what the checkpoints are checked against."""
 
-  cfgs: list
+  specs: list
   env: object
   hp: DeepHParams
   keys: jax.Array
@@ -109,38 +109,49 @@ class Grid:
   parts: list
 
   @property
-  def learning(self) -> dict:
-    return self.cfgs[0]["learning"]
+  def spec(self) -> Spec:
+    """The first sweep's spec: its learner and checkpoints are every sweep's."""
+    return self.specs[0]
 
   @property
   def identity(self) -> dict:
-    return {"joint": self.cfgs} if len(self.cfgs) > 1 else self.cfgs[0]
+    cfgs = [s.resolved for s in self.specs]
+    return {"joint": cfgs} if len(cfgs) > 1 else cfgs[0]
 
   @property
   def name(self) -> str:
-    return "+".join(c["experiment"]["name"] for c in self.cfgs)
+    return "+".join(s.name for s in self.specs)
 
 
-def build_grid(cfgs: list[dict], layouts: list, log=print) -> Grid:
-  """The batch of agents of `cfgs` (checked: config.joint_problem), each config's robots in
+def build_grid(specs: list[Spec], layouts: list, log=print) -> Grid:
+  """The batch of agents of `specs` (checked: config.joint_problem), each sweep's robots in
   its own maze (the layouts the plan loaded). Seed j uses the same key in every
   configuration (common random numbers)."""
-  env = build_env(cfgs[0]["env"], layouts)
+  env = build_env(specs[0], layouts)
   hps, keys, labels, parts, offset = [], [], [], [], 0
-  for i, c in enumerate(cfgs):
-    seeds, runs = c["learning"]["seeds"], c["run"]
-    seed_keys = sweep_seed_keys(c["learning"])
-    hps.append(grid_hparams(runs, seeds, c["learning"], maze=i))
+  for i, s in enumerate(specs):
+    seeds, runs = s.seeds.count, s.runs
+    seed_keys = sweep_seed_keys(s.seeds)
+    hps.append(grid_hparams(runs, seeds, s.defaults, maze=i))
     keys.append(jnp.tile(seed_keys, len(runs)))
-    labels.append(np.repeat([r["label"] for r in runs], seeds))
+    labels.append(np.repeat(s.labels, seeds))
     parts.append(slice(offset, offset + len(labels[-1])))
     offset += len(labels[-1])
     log(f"learning on {layouts[i].name}: {len(runs)} configurations x {seeds} seeds = "
         f"{len(labels[-1])} agents")
-  if len(cfgs) > 1:
-    log(f"  the {len(cfgs)} mazes run as one batch of {offset} agents")
-  return Grid(cfgs, env, stack_hparams(hps), jnp.concatenate(keys), np.concatenate(labels),
+  if len(specs) > 1:
+    log(f"  the {len(specs)} mazes run as one batch of {offset} agents")
+  return Grid(specs, env, stack_hparams(hps), jnp.concatenate(keys), np.concatenate(labels),
               parts)
+
+
+def grid_state_bytes(specs: list[Spec], layouts: list) -> int:
+  """Bytes of the training state of the grid of `specs` on one device (replay, episode
+  records, parameters, optimiser and env states), from shapes alone: nothing compiles."""
+  grid = build_grid(specs, layouts, log=lambda *_: None)
+  trainer = make_train(grid.env, grid.spec.learner,
+                       separate_buffers=needs_separate_buffers(grid.hp.learner))
+  return state_bytes(jax.eval_shape(trainer.init, grid.keys, grid.hp))
 
 
 def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, log,
@@ -148,21 +159,20 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   """Train the agents `share` of the grid (all of it, or this process's share) in chunks,
   with checkpoints in folder/checkpoint (checked against the grid's configs). Returns (agent
   arrays, timing, interrupted)."""
-  learning, env = grid.learning, grid.env
+  dcfg, env = grid.spec.learner, grid.env
   hp, keys = jax.tree.map(lambda x: x[share], (grid.hp, grid.keys))
   labels = grid.labels[share]
   n_dev = batch_mesh().size
-  dcfg = deep_config(learning)
   # softDMP-sep's negative buffer only where an agent of the batch has one to fill
   trainer = make_train(env, dcfg, separate_buffers=needs_separate_buffers(hp.learner))
   (hp, keys), n = pad_batch((hp, keys), n_dev)
   robots = f" ({dcfg.robots} robots each)" if dcfg.robots > 1 else ""
-  log(f"  {n} agents{robots} in one program, {learning['n_steps']} control steps each, "
+  log(f"  {n} agents{robots} in one program, {dcfg.n_steps} control steps each, "
       f"{n_dev} device(s)")
-  every, keep = learning["checkpoint_every"], learning.get("keep_checkpoint", False)
+  every, keep = grid.spec.checkpoints.every, grid.spec.checkpoints.keep
   ckpt = SweepCheckpoints(folder.checkpoints, grid.identity)
   # before anything compiles (a process's own share's checkpoint)
-  saved = ckpt.check_within(learning) if resume else None
+  saved = ckpt.check_within(dcfg) if resume else None
   # the chunk updates the grid's state in place: a maze grid's replay is about 11 GB
   init, chunk = sharded(trainer.init), sharded(trainer.chunk, donate=(0,))
   t = time.perf_counter()
@@ -268,19 +278,20 @@ def _load_shards(work: ResultsFolder, count) -> tuple[dict, dict]:
   return agents, timing
 
 
-def run_maze_learning(cfgs, layouts, folders: list[ResultsFolder], work: ResultsFolder,
-                      *, progress: bool = True, log=print, resume: bool = False):
-  """Train the grids of `cfgs` (one, or several that config.joint_problem accepts) as one
-  batch of agents and write each config's report to its folder; `work` holds the shared
+def run_maze_learning(specs: list[Spec], layouts, folders: list[ResultsFolder],
+                      work: ResultsFolder, *, progress: bool = True, log=print,
+                      resume: bool = False):
+  """Train the grids of `specs` (one, or several that config.joint_problem accepts) as one
+  batch of agents and write each sweep's report to its folder; `work` holds the shared
   checkpoints and shards (the folder itself for one config). Returns (each config's agent
   arrays, results.AGENT_FIELDS, or None on processes other than 0; the timing; whether the
   run was interrupted); sweeps.execute writes and reports them."""
   procs, me = jax.process_count(), jax.process_index()
-  if procs > 1 and cfgs[0]["learning"]["keep_checkpoint"]:
+  if procs > 1 and specs[0].checkpoints.keep:
     raise CheckpointError("learning.keep_checkpoint keeps the checkpoint of a one-process run; "
                           f"this run has {procs} processes, whose shards are merged and "
                           "removed: run it in one process, or without keep_checkpoint")
-  grid = build_grid(cfgs, layouts, log)
+  grid = build_grid(specs, layouts, log)
   if procs == 1:
     agents, timing, interrupted = _train(grid, slice(None), work, progress=progress, log=log,
                                          resume=resume)
@@ -309,7 +320,7 @@ def run_maze_learning(cfgs, layouts, folders: list[ResultsFolder], work: Results
     agents, timing = _load_shards(work, procs)
     interrupted = False
     log(f"  merged the {procs} processes' shards: {timing['agents']} agents")
-  if len(cfgs) > 1:
-    timing = {**timing, "joint": [c["experiment"]["name"] for c in cfgs]}
-  return [{k: v[grid.parts[i]] for k, v in agents.items()} for i in range(len(cfgs))], \
+  if len(specs) > 1:
+    timing = {**timing, "joint": [s.name for s in specs]}
+  return [{k: v[grid.parts[i]] for k, v in agents.items()} for i in range(len(specs))], \
       timing, interrupted

@@ -368,26 +368,28 @@ class MazeEnv(Env):
                  truncated=truncated, metrics=new_metrics, info=info)
 
 
-def make_env(maze="umaze", **options) -> MazeEnv:
+def make_env(maze="umaze", options: MazeOptions | None = None, **overrides) -> MazeEnv:
   """A Turtlebot3 maze environment.
 
   Args:
     maze: a name in mazes/ ("umaze", "tmaze", "three_room"), a path to a layout file or a
       loaded MazeLayout; or a list of them, for one env whose robots each live in one maze
       (`reset(key, maze_index)`).
-    **options: any field of MazeOptions (an unknown name is an error).
+    options: the MazeOptions (a spec's, say); default MazeOptions().
+    **overrides: any field of MazeOptions, over `options` (an unknown name is an error).
 
   Returns:
     MazeEnv with reset(key) -> State, step(state, action) -> State, mj_model, mjx_model,
     lidar_angles and num_actions.
   """
   fields = {f.name for f in dataclasses.fields(MazeOptions)}
-  unknown = sorted(set(options) - fields)
+  unknown = sorted(set(overrides) - fields)
   if unknown:
     raise TypeError(f"make_env: unknown option {unknown[0]!r}; options: {', '.join(sorted(fields))}")
   for k in ("angular_velocities", "image_size", "obs_keys"):
-    if isinstance(options.get(k), list):
-      options[k] = tuple(options[k])
+    if isinstance(overrides.get(k), list):
+      overrides[k] = tuple(overrides[k])
+  options = (MazeOptions(**overrides) if options is None else
+             dataclasses.replace(options, **overrides))
   names = [maze] if isinstance(maze, (str, os.PathLike, MazeLayout)) else list(maze)
-  return MazeEnv([m if isinstance(m, MazeLayout) else load_layout(m) for m in names],
-                 MazeOptions(**options))
+  return MazeEnv([m if isinstance(m, MazeLayout) else load_layout(m) for m in names], options)

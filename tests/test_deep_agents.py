@@ -475,16 +475,21 @@ def test_patch_conv_equals_flax_conv(shape, stride):
 
 
 def test_network_convs_share_parameters():
-  """FusionQNet's two convolution paths take one parameter tree and give the same Q; "auto"
+  """FusionQNet's convolution paths take one parameter tree and give the same Q (bfloat16
+  patches: to bfloat16's rounding); "auto"
   picks lax.conv off GPUs (its episodes are bitwise across device layouts there)."""
   from softdmp_jax.deep.networks import resolve_conv
   _, _, _, batch = _net_and_params()
   nets = [FusionQNet(num_actions=A, hidden=16, conv_features=(4, 4), lidar_features=8, conv=c)
-          for c in ("patches", "lax")]
+          for c in ("patches", "lax", "patches_bf16")]
   params = nets[0].init(jax.random.key(2), batch["obs"])
-  chex.assert_trees_all_equal_shapes(params, nets[1].init(jax.random.key(2), batch["obs"]))
-  np.testing.assert_allclose(nets[0].apply(params, batch["obs"]),
-                             nets[1].apply(params, batch["obs"]), rtol=1e-5, atol=1e-6)
+  for net in nets[1:]:
+    chex.assert_trees_all_equal_shapes(params, net.init(jax.random.key(2), batch["obs"]))
+  q = [np.asarray(net.apply(params, batch["obs"])) for net in nets]
+  np.testing.assert_allclose(q[0], q[1], rtol=1e-5, atol=1e-6)
+  # bfloat16 keeps 8 significant bits: close, and not equal (the option is a real change)
+  scale = np.abs(q[0]).max()
+  assert np.abs(q[2] - q[0]).max() < 2e-2 * scale and not np.array_equal(q[2], q[0])
   assert resolve_conv("auto") == ("patches" if jax.default_backend() == "gpu" else "lax")
 
 

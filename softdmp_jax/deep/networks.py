@@ -7,8 +7,12 @@ are concatenated and go through a dense layer of 256 with ReLU to one Q-value pe
 On GPUs the convolutions are patch matmuls (`PatchConv`): the grid `vmap`s the networks over
 agents, each with its own kernels, and a vmapped `lax.conv` becomes a grouped convolution
 with one group per agent, which was 1.5x slower for a whole step (docs/performance.md).
-Either branch may be absent (lidar-only or camera-only observations). Q+ and Q- are two
-parameter sets of this same network.
+`conv = "patches_bf16"` builds the patches and multiplies them in bfloat16 with float32
+accumulation (parameters stay float32): the uint8 frames are exact in bfloat16 and their 1/255
+scale is applied after the product, so only the kernels and the second layer's activations
+round. The patches of the replay minibatch are a sixth of the 255-agent step's device time
+(docs/performance.md); this option halves their bytes. Either branch may be absent (lidar-only
+or camera-only observations). Q+ and Q- are two parameter sets of this same network.
 """
 from __future__ import annotations
 
@@ -38,11 +42,15 @@ def same_patches(x: jax.Array, size: int, stride: int) -> jax.Array:
 
 
 class PatchConv(nn.Module):
-  """A square SAME convolution as patches @ kernel; parameters as flax's nn.Conv's."""
+  """A square SAME convolution as patches @ kernel; parameters as flax's nn.Conv's.
+  compute_dtype: the patches' and kernel's type in the product (None: the input's), summed
+  in float32; input_scale multiplies the product (a raw uint8 frame's 1/255)."""
 
   features: int
   size: int = 3
   stride: int = 1
+  compute_dtype: jnp.dtype | None = None
+  input_scale: float = 1.0
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
@@ -50,11 +58,14 @@ class PatchConv(nn.Module):
     kernel = self.param("kernel", nn.initializers.lecun_normal(),
                         (self.size, self.size, c, self.features))
     bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
-    patches = same_patches(x, self.size, self.stride)
-    return patches @ kernel.reshape(-1, self.features) + bias
+    dtype = self.compute_dtype or x.dtype
+    patches = same_patches(x.astype(dtype), self.size, self.stride)
+    out = jnp.matmul(patches, kernel.reshape(-1, self.features).astype(dtype),
+                     preferred_element_type=jnp.float32)
+    return out * self.input_scale + bias
 
 
-CONVS = ("auto", "patches", "lax")
+CONVS = ("auto", "patches", "lax", "patches_bf16")
 
 
 def resolve_conv(conv: str) -> str:
@@ -83,10 +94,18 @@ class FusionQNet(nn.Module):
   def __call__(self, obs: dict) -> jax.Array:
     parts = []
     if "image" in obs:
-      x = obs["image"].astype(jnp.float32) / 255.0
+      bf16 = self.conv == "patches_bf16"
+      # a uint8 frame is exact in bfloat16: its scale waits until after the first product
+      x = obs["image"] if bf16 else obs["image"].astype(jnp.float32) / 255.0
       for i, f in enumerate(self.conv_features):  # nn.Conv's own names: same init
-        conv = (PatchConv(f, 3, 2, name=f"Conv_{i}") if self.conv == "patches" else
-                nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME", name=f"Conv_{i}"))
+        name = f"Conv_{i}"
+        if bf16:
+          conv = PatchConv(f, 3, 2, compute_dtype=jnp.bfloat16,
+                           input_scale=1 / 255 if i == 0 else 1.0, name=name)
+        elif self.conv == "patches":
+          conv = PatchConv(f, 3, 2, name=name)
+        else:
+          conv = nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME", name=name)
         x = nn.relu(conv(x))
       x = nn.max_pool(x, (2, 2), strides=(2, 2), padding="SAME")
       parts.append(x.reshape(x.shape[:-3] + (-1,)))

@@ -25,9 +25,14 @@ import numpy as np
 # within a run): every episode (EPISODE_FIELDS, [N, max_episodes] but count [N]), and the
 # diagnostics of what each module trained on (DIAG_FIELDS: updates [N, 2] per module,
 # acted_plus [N] steps acting from pi+, value_sum [N, 2, 2] V+ and |V-| summed over free and
-# wall-contact states, value_n [N, 2] those states' counts)
+# wall-contact states, value_n [N, 2] those states' counts; TAIL_FIELDS: the same over the
+# run's last quarter of control steps, with tail_added [N, 2] the transitions written to each
+# buffer there and tail_from [N] the step it began at, -1 if the run never reached it; folders
+# written without them are read without the last-quarter columns)
 EPISODE_FIELDS = ("length", "collisions", "ret", "success", "bumps", "count")
-DIAG_FIELDS = ("updates", "acted_plus", "value_sum", "value_n")
+TAIL_FIELDS = ("tail_updates", "tail_acted_plus", "tail_value_sum", "tail_value_n",
+               "tail_added", "tail_from")
+DIAG_FIELDS = ("updates", "acted_plus", "value_sum", "value_n") + TAIL_FIELDS
 AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS + DIAG_FIELDS
 
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "mujoco", "mujoco-mjx",

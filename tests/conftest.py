@@ -73,6 +73,13 @@ def synthetic_agents(cfg: dict, rng: np.random.Generator) -> dict:
       out["acted_plus"].append(int(rng.integers(0, n_steps)) if maxpain else 0)
       out["value_sum"].append(rng.uniform(0, 1000, (2, 2)).astype(np.float32))
       out["value_n"].append(np.array([n_steps - 100, 100], np.int32))
+      quarter = n_steps // 4
+      out["tail_updates"].append(out["updates"][-1] // 4)
+      out["tail_acted_plus"].append(out["acted_plus"][-1] // 4)
+      out["tail_value_sum"].append(out["value_sum"][-1] / 4)
+      out["tail_value_n"].append(np.array([quarter - 10, 10], np.int32))
+      out["tail_added"].append(out["replay_added"][-1] // 4)
+      out["tail_from"].append(n_steps - quarter)
   return {k: np.asarray(v) for k, v in out.items()}
 
 

@@ -271,6 +271,12 @@ def test_smoke_sweep_diagnostics(smoke):
     assert lo <= float(r["step_length_mean"]) + 0.05 and float(r["step_length_mean"]) <= hi + 0.05
     if r["method"] == "softdmp_sep":
       assert 0 < float(r["routed_negative_frac"]) < 1
+      assert 0 < float(r["routed_negative_frac_last_quarter"]) < 1
+    # the last quarter's columns, read from the agents' last-quarter counters
+    assert int(r["tail_from_step"]) == int(g["steps"][0]) * 3 // 4
+    assert int(r["untrained_seeds_last_quarter"]) == 0
+    assert 0 <= float(r["contact_state_frac_last_quarter"]) <= 1
+  np.testing.assert_array_equal(g["tail_value_n"].sum(1), g["steps"] // 4)
 
 
 @pytest.mark.slow

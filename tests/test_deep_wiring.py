@@ -317,6 +317,15 @@ def test_robots_per_agent_feed_one_learner_to_exact_qvi():
   acted = np.asarray(state.diag.value_n).sum(1)
   np.testing.assert_array_equal(acted, robots * n)
   assert 0 < int(state.diag.acted_plus[1]) <= acted[1]
+  # the last quarter's counters: from step n - n / 4, every robot-step, one update a step
+  d, quarter = state.diag, n // 4
+  np.testing.assert_array_equal(d.tail_from, n - quarter)
+  np.testing.assert_array_equal(np.asarray(d.tail_value_n).sum(1), robots * quarter)
+  np.testing.assert_array_equal(np.asarray(d.tail_added).sum(1), robots * quarter)
+  np.testing.assert_array_equal(d.tail_added[0], [robots * quarter, 0])  # SQL: one buffer
+  assert 0 < int(d.tail_added[1, 1]) < robots * quarter  # softDMP-sep routes both ways
+  np.testing.assert_array_equal(d.tail_updates[:, 0], quarter)
+  assert int(d.tail_acted_plus[0]) == 0 and 0 < int(d.tail_acted_plus[1]) <= robots * quarter
 
 
 @pytest.mark.slow
@@ -332,6 +341,7 @@ def test_updates_per_step_give_each_transition_its_update():
   # 4 updates every step once the buffer holds min_replay (8 transitions: 2 steps of 4 robots)
   np.testing.assert_array_equal(np.asarray(fast.diag.updates)[0, 0], 4 * (n - 1))
   np.testing.assert_array_equal(np.asarray(slow.diag.updates)[0, 0], n - 1)
+  np.testing.assert_array_equal(np.asarray(fast.diag.tail_updates)[0, 0], 4 * (n // 4))
 
 
 def test_huber_gradient_is_exact_for_any_delta():

@@ -209,7 +209,48 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "v_plus_contact": float(values[:, 0, 1].mean()),
       "v_minus_abs_free": float(values[:, 1, 0].mean()) if maxpain else "",
       "v_minus_abs_contact": float(values[:, 1, 1].mean()) if maxpain else "",
+      **(tail_diagnostics(run, d) if "tail_from" in d else {}),
   }
+
+
+TAIL_COLUMNS = ("tail_from_step", "untrained_seeds_last_quarter",
+                "routed_negative_frac_last_quarter", "acting_plus_frac_last_quarter",
+                "contact_state_frac_last_quarter", "v_plus_free_last_quarter",
+                "v_plus_contact_last_quarter", "v_minus_abs_free_last_quarter",
+                "v_minus_abs_contact_last_quarter")
+
+
+def tail_diagnostics(run: dict, d: dict) -> dict:
+  """The mechanism's columns over the run's last quarter of control steps (results.
+  TAIL_FIELDS), where the verdicts read the agents: which modules still trained, what went to
+  the negative buffer, how often pi+ acted and what the modules' values were. Empty strings
+  where no agent reached its last quarter (an interrupted run)."""
+  started = d["tail_from"] >= 0
+  if not started.any():
+    return dict.fromkeys(TAIL_COLUMNS, "")
+  d = {k: d[k][started] for k in d if k.startswith("tail_")}
+  maxpain = is_maxpain(run["method"])
+  added = d["tail_added"].astype(np.float64)
+  acted = np.maximum(d["tail_value_n"].sum(1).astype(np.float64), 1)
+  values = d["tail_value_sum"] / np.maximum(d["tail_value_n"][:, None, :], 1)
+  row = {
+      # the earliest step any agent's counters began at (a resumed, extended run's may be
+      # before its own last quarter)
+      "tail_from_step": int(d["tail_from"].min()),
+      "untrained_seeds_last_quarter": int(untrained_modules(run["method"],
+                                                            d["tail_updates"]).sum()),
+      "routed_negative_frac_last_quarter": (
+          float((added[:, 1] / np.maximum(added.sum(1), 1)).mean())
+          if method_info(run["method"]).separate_buffers else ""),
+      "acting_plus_frac_last_quarter": (float((d["tail_acted_plus"] / acted).mean())
+                                        if maxpain else ""),
+      "contact_state_frac_last_quarter": float((d["tail_value_n"][:, 1] / acted).mean()),
+      "v_plus_free_last_quarter": float(values[:, 0, 0].mean()),
+      "v_plus_contact_last_quarter": float(values[:, 0, 1].mean()),
+      "v_minus_abs_free_last_quarter": float(values[:, 1, 0].mean()) if maxpain else "",
+      "v_minus_abs_contact_last_quarter": float(values[:, 1, 1].mean()) if maxpain else "",
+  }
+  return row
 
 
 def best_per_method(rows: list[dict]) -> list[dict]:

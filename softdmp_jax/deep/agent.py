@@ -142,6 +142,11 @@ class DeepConfig:
             f"n_steps ({self.n_steps}) must be a multiple of chunk_steps ({self.chunk_steps})")
 
   @property
+  def tail_start(self) -> int:
+    """The first control step of the run's last quarter (Diagnostics.tail_*)."""
+    return self.n_steps - self.n_steps // 4
+
+  @property
   def warmup(self) -> tuple[int, int]:
     """Transitions each buffer needs before its module learns: (shared or positive, negative)."""
     return self.min_replay, self.min_replay_negative or self.batch_size
@@ -170,12 +175,24 @@ class Diagnostics:
   acted_plus: control steps in which a MaxPain agent's hard-max weight chose pi+ (w = 1);
   value_sum [2, 2]: sums of V+ (module 0; SQL's V) and |V-| (module 1) at the backup's etas
   over the states visited, [module, (free, wall contact)]; value_n [2]: states counted,
-  (free, contact); a state is in contact when the step into it touched a wall."""
+  (free, contact); a state is in contact when the step into it touched a wall.
+
+  tail_*: the same over the last quarter of the run's control steps (from
+  DeepConfig.tail_start), where a verdict reads the agents, and tail_added [2] the transitions
+  written to each buffer there (softDMP-sep: positive, negative). tail_from: the step those
+  counters began at (-1 before it; a run extended past its first tail_start by --resume keeps
+  counting from there, and says so here)."""
 
   updates: jax.Array
   acted_plus: jax.Array
   value_sum: jax.Array
   value_n: jax.Array
+  tail_updates: jax.Array
+  tail_acted_plus: jax.Array
+  tail_value_sum: jax.Array
+  tail_value_n: jax.Array
+  tail_added: jax.Array
+  tail_from: jax.Array
 
 
 @flax.struct.dataclass
@@ -322,9 +339,10 @@ def make_train(env, config: DeepConfig, network=None,
     episodes = Episodes(length=jnp.zeros(e, jnp.int32), collisions=jnp.zeros(e, jnp.int32),
                         ret=jnp.zeros(e, jnp.float32), success=jnp.zeros(e, bool),
                         bumps=jnp.zeros(e, jnp.int32), count=jnp.int32(0))
-    diag = Diagnostics(updates=jnp.zeros(2, jnp.int32), acted_plus=jnp.int32(0),
-                       value_sum=jnp.zeros((2, 2), jnp.float32),
-                       value_n=jnp.zeros(2, jnp.int32))
+    counters = dict(updates=jnp.zeros(2, jnp.int32), acted_plus=jnp.int32(0),
+                    value_sum=jnp.zeros((2, 2), jnp.float32), value_n=jnp.zeros(2, jnp.int32))
+    diag = Diagnostics(**counters, **{f"tail_{k}": v for k, v in counters.items()},
+                       tail_added=jnp.zeros(2, jnp.int32), tail_from=jnp.int32(-1))
     if not separate_buffers:  # a traced check: init runs under jit
       jax.debug.callback(_refuse_separate_buffers, hp.learner)
     return AgentState(env=env_state, params=params, target=params,
@@ -373,10 +391,24 @@ def make_train(env, config: DeepConfig, network=None,
                              bumps=ep_bumps)
     contact = was_touching.astype(jnp.int32)  # the state acted in
     d = agent.diag
-    diag = d.replace(
-        acted_plus=d.acted_plus + jnp.sum((hp.learner != 0) & plus, dtype=jnp.int32),
-        value_sum=d.value_sum.at[:, contact].add(values.T),
-        value_n=d.value_n.at[contact].add(1))
+    acted_plus = jnp.sum((hp.learner != 0) & plus, dtype=jnp.int32)
+    diag = d.replace(acted_plus=d.acted_plus + acted_plus,
+                     value_sum=d.value_sum.at[:, contact].add(values.T),
+                     value_n=d.value_n.at[contact].add(1))
+    # the last quarter's counters: zeroed where it begins, then counting
+    step, start = agent.t, config.tail_start
+    fresh = step == start
+    tail = {k: jnp.where(fresh, 0, getattr(d, k)) for k in (
+        "tail_updates", "tail_acted_plus", "tail_value_sum", "tail_value_n", "tail_added")}
+    on = step >= start
+    added = jnp.stack([jnp.sum(~negative), jnp.sum(negative)]).astype(jnp.int32)
+    diag = diag.replace(
+        tail_updates=tail["tail_updates"],
+        tail_acted_plus=tail["tail_acted_plus"] + jnp.where(on, acted_plus, 0),
+        tail_value_sum=tail["tail_value_sum"].at[:, contact].add(jnp.where(on, values.T, 0.0)),
+        tail_value_n=tail["tail_value_n"].at[contact].add(on.astype(jnp.int32)),
+        tail_added=tail["tail_added"] + jnp.where(on, added, 0),
+        tail_from=jnp.where(fresh, step, d.tail_from))
     return agent.replace(env=nxt, replay=replay, key=key, t=agent.t + 1,
                          ep_return=jnp.where(ended, 0.0, ep_return),
                          ep_bumps=jnp.where(ended, 0, ep_bumps), episodes=episodes, diag=diag)
@@ -403,7 +435,10 @@ def make_train(env, config: DeepConfig, network=None,
       return pick(p_new, p), pick(o_new, o_old)
 
     params, opt = per_module(apply)(agent.params, updates, opt, agent.opt, hp.alpha, ready)
-    diag = agent.diag.replace(updates=agent.diag.updates + ready.astype(jnp.int32))
+    d = agent.diag
+    on = agent.t - 1 >= config.tail_start  # act has counted this step already
+    diag = d.replace(updates=d.updates + ready.astype(jnp.int32),
+                     tail_updates=d.tail_updates + (ready & on).astype(jnp.int32))
     return agent.replace(params=params, opt=opt, key=key,
                          loss=jnp.where(ready, loss, agent.loss), diag=diag)
 

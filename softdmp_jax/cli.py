@@ -151,6 +151,32 @@ def _cmd_inspect(args) -> int:
   return 0
 
 
+def _cmd_rollout(args) -> int:
+  import json
+  import pathlib
+
+  from softdmp_jax.config import ConfigError, build_spec
+  from softdmp_jax.envs.layout import LayoutError
+
+  if args.steps < 1:
+    print(f"softdmp: --steps must be a positive integer, got {args.steps}", file=sys.stderr)
+    return 2
+  try:
+    from softdmp_jax.deep.rollout import RolloutError, rollout_agent
+
+    where = pathlib.Path(args.folder) / "config.json"
+    if not where.is_file():
+      raise RolloutError(f"{args.folder}: no config.json (not a results folder)")
+    spec = build_spec(json.loads(where.read_text()), str(where))
+    if spec.kind != "maze_learning":
+      raise RolloutError(f"{args.folder}: a {spec.kind} sweep; rollouts are of maze agents")
+    rollout_agent(args.folder, spec, args.run, args.seed, args.steps, args.out, args.fps)
+  except (RolloutError, ConfigError, LayoutError, KeyError) as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
+  return 0
+
+
 def _cmd_bench(args) -> int:
   for name in ("qvi_etas", "seeds", "etas", "steps", "walkers", "agents", "buffer_size",
                "grid_steps"):
@@ -307,6 +333,17 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--run", action="append", default=None, metavar="LABEL",
                   help="only this configuration (a [[run]] label; repeat for more, in order)")
   sp.set_defaults(fn=_cmd_merge)
+
+  sp = sub.add_parser("rollout", help="an animation of one trained maze agent from a results "
+                      "folder (its params.npz): the path on the map, camera and lidar")
+  sp.add_argument("folder", help="a maze sweep's results folder (results/umaze)")
+  sp.add_argument("--run", required=True, metavar="LABEL", help="the configuration's label")
+  sp.add_argument("--seed", type=int, default=0, help="the agent's seed (default 0)")
+  sp.add_argument("--steps", type=int, default=300, help="control steps to roll out")
+  sp.add_argument("--out", default=None, help="GIF or MP4 path (default "
+                  "FOLDER/rollouts/LABEL_seedJ.gif)")
+  sp.add_argument("--fps", type=int, default=10, help="frames per second")
+  sp.set_defaults(fn=_cmd_rollout)
 
   sp = sub.add_parser("inspect", help="a maze sweep's agents at the walls, from its kept "
                       "checkpoint (learning.keep_checkpoint=true): walls.csv")

@@ -34,6 +34,16 @@ TAIL_FIELDS = ("tail_updates", "tail_acted_plus", "tail_value_sum", "tail_value_
                "tail_added", "tail_from")
 DIAG_FIELDS = ("updates", "acted_plus", "value_sum", "value_n") + TAIL_FIELDS
 AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS + DIAG_FIELDS
+# each agent's final network parameters, in params.npz beside agents.npz: one array per leaf
+# of the parameter tree, named PARAMS_PREFIX + its path ("params/params/Dense_0/kernel"),
+# [agents, modules (Q+, Q-; SQL: Q, unused), ...]
+PARAMS_PREFIX = "params/"
+
+
+def split_params(agents: dict) -> tuple[dict, dict]:
+  """A trainer's arrays as (agents.npz's fields, params.npz's leaves)."""
+  params = {k: v for k, v in agents.items() if k.startswith(PARAMS_PREFIX)}
+  return {k: v for k, v in agents.items() if k not in params}, params
 
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "mujoco", "mujoco-mjx",
             "matplotlib", "softdmp-jax")
@@ -227,7 +237,7 @@ class ResultsFolder:
     """The run is complete: its manifest, and no checkpoints (unless kept, to extend the run
     later), shards or partial files."""
     self.clear_work(keep_checkpoint)
-    for name in ("agents.partial.npz", "manifest.partial.json"):
+    for name in ("agents.partial.npz", "params.partial.npz", "manifest.partial.json"):
       (self.path / name).unlink(missing_ok=True)
     save_json(self.path / "manifest.json", manifest(started, wall_s, extra))
 

@@ -165,11 +165,14 @@ def _report_deep(spec: Spec, task, folder: ResultsFolder, agents: dict, timing: 
                  interrupted: bool, log) -> dict:
   """A deep sweep's agents.npz (agents.partial.npz if interrupted), summary, claims and
   figures; returns its manifest's extra."""
-  agents_name = f"agents{folder.stem(interrupted)}.npz"
+  agents_name, params_name = (f"{f}{folder.stem(interrupted)}.npz" for f in ("agents", "params"))
+  agents, params = results.split_params(agents)
   results.save_npz(folder / agents_name, **agents)
+  results.save_npz(folder / params_name, **params)
   best, figures = report.draw_report(spec.resolved, task.name, folder.path, agents,
                                      timing["steps_done"], interrupted, log)
-  log(f"  wrote {folder.path}/ (summary.csv, {', '.join([agents_name, *figures])})")
+  log(f"  wrote {folder.path}/ (summary.csv, "
+      f"{', '.join([agents_name, params_name, *figures])})")
   extra = {"agent_steps": timing["agents"] * timing["steps_done"], "timing": timing,
            "interrupted": interrupted, "best": {r["method"]: r["label"] for r in best},
            "figures": figures}

@@ -280,6 +280,29 @@ def test_smoke_sweep_diagnostics(smoke):
 
 
 @pytest.mark.slow
+def test_rollout_of_a_trained_agent(smoke, tmp_path, capsys):
+  """params.npz holds every agent's final parameters ([agents, modules, ...] per leaf), and
+  `softdmp rollout` animates one agent from them: a frame for the start and each step; an
+  unknown label or seed is one message."""
+  from PIL import Image
+
+  g = np.load(smoke / "agents.npz")
+  with np.load(smoke / "params.npz") as f:
+    shapes = {k: f[k].shape for k in f.files}
+  assert shapes and all(k.startswith("params/") and v[:2] == (len(g["labels"]), 2)
+                        for k, v in shapes.items()), shapes
+  out = tmp_path / "dqn.gif"
+  assert cli.main(["rollout", str(smoke), "--run", "DQN", "--seed", "1", "--steps", "12",
+                   "--out", str(out)]) == 0
+  assert Image.open(out).n_frames == 13
+  assert "12 steps of DQN (seed 1)" in capsys.readouterr().out
+  assert cli.main(["rollout", str(smoke), "--run", "nope"]) == 2
+  assert "no configuration 'nope'" in capsys.readouterr().err
+  assert cli.main(["rollout", str(smoke), "--run", "DQN", "--seed", "5"]) == 2
+  assert "seed 5 is not among its seeds 0..1" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
   """A sweep killed with SIGKILL after its first checkpoint, then resumed, ends with exactly
   the episodes, losses and buffer counts of the uninterrupted run (the `smoke` fixture)."""

@@ -19,7 +19,7 @@ LAYERS = [
     # 1: the environments and learners
     ["envs", "tabular", "deep.agent", "checkpoint", "plots"],
     # 2: what trains a batch of agents, and what reads results folders
-    ["deep.sweep", "deep.inspect", "analysis"],
+    ["deep.sweep", "deep.inspect", "deep.rollout", "analysis"],
     # 3: parsing and checking configs into specs
     ["config"],
     # 4: the stages of a sweep, and joining results folders

@@ -145,7 +145,8 @@ def solver_accuracy(maze: str, caps, n_paths: int = 8, task: dict | None = None,
       row["vs_c"].append(float(np.abs(q - c_q).max()))
       row["vs_mjx_mujoco"].append(float(np.abs(q - m_q).max()))
       row["flag_agree"].append(float(np.mean(np.asarray(out.info["collision"]) == c_contact)))
-    print(f"  {solver}, timestep {env.options.timestep:g} s, line-search cap {cap:3d}: max |qpos| error "
+    print(f"  {solver}, timestep {env.options.timestep:g} s, line-search cap {cap:3d}: max "
+          f"|qpos| error "
           f"vs C {max(row['vs_c']):.2e}, vs MJX at "
           f"MuJoCo's settings {max(row['vs_mjx_mujoco']):.2e} (per path: "
           f"{', '.join(f'{v:.1e}' for v in row['vs_mjx_mujoco'])}); collision flag agrees with "

@@ -58,7 +58,8 @@ def restore(folder, specs: list[Spec]) -> tuple:
   if step is None:
     raise CheckpointError(f"{path}: no complete checkpoint")
   grid = build_grid(specs, [load_layout(s.maze) for s in specs], log=lambda *_: None)
-  trainer = make_train(grid.env, grid.spec.learner, separate_buffers=needs_separate_buffers(grid.hp.learner))
+  trainer = make_train(grid.env, grid.spec.learner,
+                       separate_buffers=needs_separate_buffers(grid.hp.learner))
   # the batch as it was saved: padded to the device count of the run that saved it
   stored = next(iter(ckpt.manager.item_metadata(step).values())).shape[0]
   n = len(grid.labels)

@@ -23,6 +23,7 @@ import json
 import time
 from concurrent.futures import ThreadPoolExecutor
 
+import flax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,7 +41,7 @@ from softdmp_jax.parallel import (batch_mesh, check_fits, compile_sharded, pad_b
                                   state_bytes)
 from softdmp_jax.policies import is_maxpain
 from softdmp_jax.random import sweep_seed_keys
-from softdmp_jax.results import AGENT_FIELDS, DIAG_FIELDS, EPISODE_FIELDS
+from softdmp_jax.results import DIAG_FIELDS, EPISODE_FIELDS, PARAMS_PREFIX
 from softdmp_jax.results import ResultsFolder
 from softdmp_jax.spec import AgentDefaults, Run, Spec
 
@@ -83,13 +84,16 @@ def _per_buffer(added):
 
 
 def _agent_arrays(state, n, labels) -> dict:
-  """Every agent's record as numpy arrays (the first n agents; the rest is padding)."""
+  """Every agent's record as numpy arrays (the first n agents; the rest is padding), and its
+  final parameters (results.PARAMS_PREFIX)."""
   get = lambda x: np.asarray(jax.device_get(x))[:n]
   ep = state.episodes
+  params = flax.traverse_util.flatten_dict(flax.core.unfreeze(state.params), sep="/")
   return {"labels": np.asarray(labels), "steps": get(state.t), "loss": get(state.loss),
           "replay_added": _per_buffer(get(state.replay.added)),
           **{k: get(getattr(ep, k)) for k in EPISODE_FIELDS},
-          **{k: get(getattr(state.diag, k)) for k in DIAG_FIELDS}}
+          **{k: get(getattr(state.diag, k)) for k in DIAG_FIELDS},
+          **{PARAMS_PREFIX + k: get(v) for k, v in params.items()}}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,7 +267,7 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
 def _load_shards(work: ResultsFolder, count) -> tuple[dict, dict]:
   """The processes' agent arrays concatenated in process order, and their timings merged."""
   parts = [np.load(work.shard(i) / "agents.npz") for i in range(count)]
-  agents = {k: np.concatenate([p[k] for p in parts]) for k in AGENT_FIELDS}
+  agents = {k: np.concatenate([p[k] for p in parts]) for k in parts[0].files}
   each = [json.loads((work.shard(i) / "timing.json").read_text()) for i in range(count)]
   wall = max(t["run_s"] for t in each)
   timing = {"processes": count, "agents": sum(t["agents"] for t in each),

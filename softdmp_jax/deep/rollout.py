@@ -1,0 +1,147 @@
+"""`softdmp rollout FOLDER --run LABEL`: watch one trained agent of a maze sweep.
+
+The agent's final parameters come from the folder's params.npz (written by every maze sweep
+beside agents.npz); its env, network and hyperparameters from the folder's config.json, as
+the sweep built them. The robot then acts from its networks with its acting reading
+(`learning.behaviour`) and no exploration, from the maze's start, and each control step
+becomes one frame of an animation: the map with the path so far, the camera frame the
+networks saw and the lidar scan. GIF through Pillow, MP4 through ffmpeg where it is
+installed.
+"""
+from __future__ import annotations
+
+import pathlib
+
+import jax
+import numpy as np
+
+from softdmp_jax import plots, results
+from softdmp_jax.deep.agent import make_train
+from softdmp_jax.deep.sweep import build_env, grid_hparams
+from softdmp_jax.envs.render import draw_top_down
+from softdmp_jax.policies import acting_etas, behaviour_probs, sample_action
+from softdmp_jax.spec import Spec
+
+plt = plots.plt
+
+
+class RolloutError(ValueError):
+  """An agent that cannot be rolled out (no params.npz, unknown label or seed)."""
+
+
+def agent_index(spec: Spec, label: str, seed: int) -> int:
+  """The agent's position in the sweep's batch: runs in order, seeds within a run."""
+  labels = spec.labels
+  if label not in labels:
+    raise RolloutError(f"{spec.name}: no configuration {label!r}; its runs: "
+                       + ", ".join(repr(x) for x in labels))
+  first, count = spec.seeds.first, spec.seeds.count
+  if not first <= seed < first + count:
+    raise RolloutError(f"{spec.name}: seed {seed} is not among its seeds "
+                       f"{first}..{first + count - 1}")
+  return labels.index(label) * count + seed - first
+
+
+def load_agent_params(folder, index: int) -> dict:
+  """One agent's parameter tree (module axis first) from folder/params.npz."""
+  import flax
+
+  path = pathlib.Path(folder) / "params.npz"
+  if not path.is_file():
+    raise RolloutError(f"{folder}: no params.npz (a finished maze sweep writes one)")
+  with np.load(path) as f:
+    flat = {k.removeprefix(results.PARAMS_PREFIX): f[k][index] for k in f.files}
+  return flax.traverse_util.unflatten_dict(flat, sep="/")
+
+
+def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0) -> dict:
+  """`steps` control steps of agent `index` of the sweep from the maze's start: per step
+  (and the start) the pose qpos [steps + 1, 3], the observations, and per step the action,
+  reward, whether an episode ended there (the env then resets, as in training) and whether
+  it ended at the goal."""
+  env = build_env(spec)
+  net = make_train(env, spec.learner).network
+  run = spec.runs[index // spec.seeds.count]
+  hp = jax.tree.map(lambda x: x[0], grid_hparams((run,), 1, spec.defaults))
+  eta_act = acting_etas(hp.behaviour, hp.eta, hp.tau0)
+
+  def act(obs, key):
+    q = jax.vmap(net.apply, (0, None))(params, obs)
+    u = jax.random.uniform(key, (2,))
+    return sample_action(behaviour_probs(hp.learner, q, hp, eta_act), 0.0, u[0], u[1])
+
+  def body(state, key):
+    a = act(state.obs, key)
+    nxt = env.step(state, a)
+    goal = nxt.info["episode_metrics"]["success"]
+    return nxt, (nxt.data.qpos, nxt.obs, a, nxt.reward, nxt.done | nxt.truncated, goal)
+
+  k_reset, k_act = jax.random.split(jax.random.key(seed))
+  run_all = jax.jit(lambda s, ks: jax.lax.scan(body, s, ks))
+  start = jax.jit(env.reset)(k_reset)
+  _, (qpos, obs, action, reward, ended, goal) = run_all(start, jax.random.split(k_act, steps))
+  cat = lambda a, b: np.concatenate([np.asarray(a)[None], np.asarray(b)])
+  return {"env": env, "qpos": cat(start.data.qpos, qpos),
+          "obs": jax.tree.map(cat, start.obs, obs), "action": np.asarray(action),
+          "reward": np.asarray(reward), "ended": np.asarray(ended),
+          "goal": np.asarray(ended) & np.asarray(goal)}
+
+
+def animate(roll: dict, out, title: str, fps: int = 10) -> pathlib.Path:
+  """Write the rollout as an animation (GIF, or MP4 where ffmpeg is installed): the map with
+  the path so far, the camera frame and the lidar scan of each step."""
+  from matplotlib import animation
+
+  env, qpos, obs = roll["env"], roll["qpos"], roll["obs"]
+  cuts = np.flatnonzero(roll["ended"]) + 1
+  camera = "image" in obs
+  fig = plt.figure(figsize=(11 if camera else 8, 4))
+  ax_map = fig.add_subplot(1, 3 if camera else 2, 1)
+  ax_cam = fig.add_subplot(1, 3, 2) if camera else None
+  ax_lidar = fig.add_subplot(1, 3 if camera else 2, 3 if camera else 2, projection="polar")
+  angles = np.append(env.lidar_angles, env.lidar_angles[0])
+
+  def frame(t):
+    ax_map.clear()
+    path = qpos[:t + 1]
+    path = np.insert(path, cuts[cuts <= t], np.nan, axis=0)  # no line across a reset
+    draw_top_down(ax_map, env, path, qpos[t])
+    steps_in = t - (cuts[cuts <= t].max() if (cuts <= t).any() else 0)
+    ax_map.set_title(f"{title}\nstep {t}, {steps_in} into its episode", fontsize=8)
+    if camera:
+      ax_cam.clear()
+      ax_cam.imshow(obs["image"][t], interpolation="nearest")
+      ax_cam.set_title("camera (what the networks see)", fontsize=8)
+      ax_cam.axis("off")
+    ax_lidar.clear()
+    ranges = obs["lidar"][t]
+    ax_lidar.plot(angles, np.append(ranges, ranges[0]), lw=1.0)
+    ax_lidar.set_rmax(env.options.lidar_max)
+    ax_lidar.set_title("lidar (0 = ahead)", fontsize=8)
+    return []
+
+  out = pathlib.Path(out)
+  out.parent.mkdir(parents=True, exist_ok=True)
+  anim = animation.FuncAnimation(fig, frame, frames=len(qpos), blit=False)
+  writer = (animation.FFMpegWriter(fps=fps) if out.suffix == ".mp4" else
+            animation.PillowWriter(fps=fps))
+  anim.save(out, writer=writer)
+  plt.close(fig)
+  return out
+
+
+def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=None,
+                  fps: int = 10, log=print) -> pathlib.Path:
+  """Roll out and animate the agent (`label`, `seed`) of the sweep in `folder` (`spec`, its
+  config.json); returns the animation's path (default folder/rollouts/LABEL_seedJ.gif)."""
+  index = agent_index(spec, label, seed)
+  params = load_agent_params(folder, index)
+  roll = rollout(spec, params, index, steps, seed)
+  goals = int(roll["goal"].sum())
+  safe = "".join(c if c.isalnum() else "_" for c in label).strip("_")
+  out = (pathlib.Path(out) if out else
+         pathlib.Path(folder) / "rollouts" / f"{safe}_seed{seed}.gif")
+  animate(roll, out, f"{spec.name}: {label}, seed {seed}", fps)
+  log(f"{out}: {steps} steps of {label} (seed {seed}), {int(roll['ended'].sum())} episode "
+      f"ends, {goals} at the goal")
+  return out

@@ -229,3 +229,38 @@ def method_scatter(rows: list[dict], best: list[dict], title: str):
   ax.set_title(title, fontsize=9)
   fig.tight_layout()
   return fig
+
+
+def mechanism(seed_rows: list[dict], title: str):
+  """What the MaxPain agents acted on, per configuration and seed (seeds.csv's mechanism
+  columns): the share of steps acting from pi+ (the hard-max weight's w = 1), |V-| in wall
+  contact over |V-| in free space (above 1: Q- has learned the walls), and V+ over |V-| in
+  free space (below 1: the flipped pain policy acts there). One column per configuration,
+  every seed a point (where its ratio exists), the mean a bar."""
+  rows = [r for r in seed_rows if r.get("acting_plus_frac") not in (None, "")]
+  labels = list(dict.fromkeys(r["label"] for r in rows))
+  ratio = lambda a, b: float(a) / float(b) if float(b) > 1e-9 else np.nan
+  panels = (("share of steps acting from pi+", lambda r: float(r["acting_plus_frac"]), None),
+            ("|V-| contact / free", lambda r: ratio(r["v_minus_abs_contact"],
+                                                   r["v_minus_abs_free"]), 1.0),
+            ("V+ / |V-|, free states", lambda r: ratio(r["v_plus_free"], r["v_minus_abs_free"]),
+             1.0))
+  fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharex=True)
+  for ax, (name, value, line) in zip(axes, panels):
+    for x, label in enumerate(labels):
+      ys = np.asarray([value(r) for r in rows if r["label"] == label], float)
+      ys = ys[np.isfinite(ys)]  # a seed that met no wall, or no |V-|, has no ratio
+      if not len(ys):
+        continue
+      ax.bar(x, ys.mean(), color="0.85", width=0.6)
+      ax.scatter(np.full(len(ys), x), ys, s=12, color="tab:blue", zorder=3)
+    if line is not None:
+      ax.axhline(line, color="k", lw=0.8, ls="--")
+    ax.set_title(name, fontsize=9)
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels(labels, rotation=60, ha="right", fontsize=6)
+    ax.grid(alpha=0.3, axis="y")
+  windows = sorted({r["window"] for r in rows})
+  fig.suptitle(f"{title} ({', '.join(windows)})", fontsize=9)
+  fig.tight_layout()
+  return fig

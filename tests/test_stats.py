@@ -93,3 +93,37 @@ def test_a_success_interval_stays_within_0_and_1():
   rows, _ = report.summarize(cfg, per_run)
   lo, hi = (float(x) for x in rows[0]["success_own_ci95"].strip("[]").split(","))
   assert 0.0 <= lo < hi == 1.0
+
+
+def test_mechanism_readings_per_seed(tmaze_sweep, tmp_path):
+  """seeds.csv carries each MaxPain agent's mechanism readings over its last quarter where the
+  run recorded it (else the whole run, and says so), read from its counters, and the report
+  draws them (mechanism.png)."""
+  import csv
+  import shutil
+
+  from softdmp_jax import results
+  from softdmp_jax.analysis.report import redraw
+
+  rows = list(csv.DictReader(open(tmaze_sweep / "seeds.csv")))
+  agents = np.load(tmaze_sweep / "agents.npz")
+  assert (tmaze_sweep / "mechanism.png").is_file()
+  dmp = [(i, r) for i, r in enumerate(rows) if r["method"] == "dmp"]
+  assert dmp and all(r["window"] == "last quarter" for _, r in dmp)
+  for i, r in dmp:
+    acted = agents["tail_value_n"][i].sum()
+    assert float(r["acting_plus_frac"]) == pytest.approx(agents["tail_acted_plus"][i] / acted)
+    assert float(r["v_plus_free"]) == pytest.approx(
+        agents["tail_value_sum"][i, 0, 0] / agents["tail_value_n"][i, 0], rel=1e-6)
+  assert all(r["acting_plus_frac"] == "" for r in rows if r["method"] == "sql")
+  # a folder written without the last-quarter counters reads the whole run
+  old = tmp_path / "tmaze"
+  shutil.copytree(tmaze_sweep, old)
+  kept = {k: v for k, v in agents.items() if k not in results.TAIL_FIELDS}
+  results.save_npz(old / "agents.npz", **kept)
+  redraw(old, log=lambda *_: None)
+  rows = list(csv.DictReader(open(old / "seeds.csv")))
+  i, r = next((i, r) for i, r in enumerate(rows) if r["method"] == "softdmp_sep")
+  assert r["window"] == "whole run"
+  assert float(r["acting_plus_frac"]) == pytest.approx(
+      agents["acted_plus"][i] / agents["value_n"][i].sum())

@@ -46,7 +46,8 @@ def draw_report(cfg, task: str, out_dir, agents, steps_done, interrupted,
     log(f"  warning: {warning}")
   rows, curves = summarize(cfg, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
-  results.save_csv(out_dir / "seeds.csv", per_seed_rows(cfg, per_run))
+  seed_rows = per_seed_rows(cfg, per_run)
+  results.save_csv(out_dir / "seeds.csv", seed_rows)
   stopped = f"at step {steps_done} of {learning['n_steps']}" if interrupted else ""
   verdicts = claims(cfg, per_run, rows, task,
                     stopped=stopped and f"interrupted {stopped}")
@@ -82,6 +83,12 @@ def draw_report(cfg, task: str, out_dir, agents, steps_done, interrupted,
       results.save_figure(out_dir / "success.png", fig)
       plots.plt.close(fig)
       figures.append("success.png")
+  if any(r.get("acting_plus_frac") not in (None, "") for r in seed_rows):
+    fig = plots.mechanism(seed_rows, f"{where}: {status}what the MaxPain agents acted on, "
+                          "each seed a point")
+    results.save_figure(out_dir / "mechanism.png", fig)
+    plots.plt.close(fig)
+    figures.append("mechanism.png")
   return best, ["seeds.csv", *figures] + (["claims.csv"] if verdicts else [])
 
 

@@ -119,6 +119,8 @@ def per_seed_rows(cfg, per_run) -> list[dict]:
         sep = method_info(run["method"]).separate_buffers
         row.update({"routed_positive": int(d["replay_added"][j, 0]),
                     "routed_negative": int(d["replay_added"][j, 1]) if sep else ""})
+      if "value_n" in d:
+        row.update(mechanism_of_seed(run, d, j))
       rows.append(row)
   return rows
 
@@ -211,6 +213,27 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "v_minus_abs_contact": float(values[:, 1, 1].mean()) if maxpain else "",
       **(tail_diagnostics(run, d) if "tail_from" in d else {}),
   }
+
+
+def mechanism_of_seed(run: dict, d: dict, j: int) -> dict:
+  """Agent j's mechanism readings (seeds.csv, the mechanism figure): the share of its
+  robot-steps acting from pi+ (MaxPain), its states in wall contact, and V+ and |V-| at the
+  backup's etas in free and contact states (NaN where it met none), over its last quarter of
+  control steps where the
+  run recorded it (results.TAIL_FIELDS), else over the whole run; `window` says which."""
+  tail = "tail_from" in d and d["tail_from"][j] >= 0
+  pre = "tail_" if tail else ""
+  n = d[pre + "value_n"][j].astype(np.float64)
+  # [module, (free, contact)]; NaN where the agent was never in that kind of state
+  values = np.where(n > 0, d[pre + "value_sum"][j] / np.maximum(n, 1), np.nan)
+  acted = max(n.sum(), 1.0)
+  maxpain = is_maxpain(run["method"])
+  return {"window": "last quarter" if tail else "whole run",
+          "acting_plus_frac": float(d[pre + "acted_plus"][j] / acted) if maxpain else "",
+          "contact_state_frac": float(n[1] / acted),
+          "v_plus_free": float(values[0, 0]), "v_plus_contact": float(values[0, 1]),
+          "v_minus_abs_free": float(values[1, 0]) if maxpain else "",
+          "v_minus_abs_contact": float(values[1, 1]) if maxpain else ""}
 
 
 TAIL_COLUMNS = ("tail_from_step", "untrained_seeds_last_quarter",

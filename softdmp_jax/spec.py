@@ -1,8 +1,8 @@
 """The typed form of a checked sweep config, which every stage after parsing takes.
 
-`config.load_spec` (the CLI's only reader of TOML) checks a file and its `--set` overrides
-once and returns a `Spec`; `sweeps.prepare`, the trainers, `bench` and `inspect` read its
-fields and never the dict. The settings the code runs on are the dataclasses of the modules
+`config.load_spec` checks a TOML file and its `--set` overrides once and returns a `Spec`;
+`sweeps.prepare`, the trainers, `bench`, `inspect` and `rollout` read its fields and never the
+dict. The settings the code runs on are the dataclasses of the modules
 that run them (`envs.maze_env.MazeOptions`, `deep.agent.DeepConfig`,
 `tabular.learning.TabularConfig`, an adapter's options), built once from the config and kept
 here; the resolved dict is kept beside them only as what a results folder's config.json

@@ -54,8 +54,10 @@ def load_agent_params(folder, index: int) -> dict:
   return flax.traverse_util.unflatten_dict(flat, sep="/")
 
 
-def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0) -> dict:
-  """`steps` control steps of agent `index` of the sweep from the maze's start: per step
+def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
+            episodes_done: int = 0) -> dict:
+  """`steps` control steps of agent `index` of the sweep from the maze's start (the
+  boltzmann reading at the temperature its `episodes_done` episodes had lowered it to): per step
   (and the start) the pose qpos [steps + 1, 3], the observations, and per step the action,
   reward, whether an episode ended there (the env then resets, as in training) and whether
   it ended at the goal."""
@@ -63,7 +65,7 @@ def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0) -> 
   net = make_train(env, spec.learner).network
   run = spec.runs[index // spec.seeds.count]
   hp = jax.tree.map(lambda x: x[0], grid_hparams((run,), 1, spec.defaults))
-  eta_act = acting_etas(hp.behaviour, hp.eta, hp.tau0)
+  eta_act = acting_etas(hp.behaviour, hp.eta, hp.tau0 / (1.0 + episodes_done * hp.tau_k))
 
   def act(obs, key):
     q = jax.vmap(net.apply, (0, None))(params, obs)
@@ -136,7 +138,9 @@ def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=Non
   config.json); returns the animation's path (default folder/rollouts/LABEL_seedJ.gif)."""
   index = agent_index(spec, label, seed)
   params = load_agent_params(folder, index)
-  roll = rollout(spec, params, index, steps, seed)
+  with np.load(pathlib.Path(folder) / "agents.npz") as f:
+    episodes_done = int(f["count"][index])
+  roll = rollout(spec, params, index, steps, seed, episodes_done)
   goals = int(roll["goal"].sum())
   safe = "".join(c if c.isalnum() else "_" for c in label).strip("_")
   out = (pathlib.Path(out) if out else

@@ -59,6 +59,9 @@ def _load(folder: pathlib.Path) -> tuple[dict, dict, dict]:
     raise MergeError(f"{folder}: not a maze_learning sweep")
   with np.load(paths[2]) as f:
     agents = {k: f[k] for k in f.files}
+  if (folder / "params.npz").is_file():  # merged as the agents' fields are, agent by agent
+    with np.load(folder / "params.npz") as f:
+      agents.update({k: f[k] for k in f.files})
   return cfg, manifest, agents
 
 
@@ -123,6 +126,11 @@ def _parts(folders) -> tuple[list[tuple], dict]:
       parts.append((first, cfg["learning"]["seeds"], folder, cfg, manifest, agents))
     except (KeyError, TypeError, AttributeError) as err:
       raise MergeError(f"{folder}/config.json lacks learning.seeds ({err})") from None
+  # the agents' parameters merge only where every part has them (older folders have none)
+  has_params = [any(k.startswith(results.PARAMS_PREFIX) for k in p[5]) for p in parts]
+  if not all(has_params):
+    parts = [p[:5] + ({k: v for k, v in p[5].items()
+                       if not k.startswith(results.PARAMS_PREFIX)},) for p in parts]
   for p in parts:
     done, n_steps = p[4].get("timing", {}).get("steps_done"), p[3]["learning"].get("n_steps")
     if done != n_steps:
@@ -213,8 +221,9 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
   seed ranges, from whichever folders hold it, then the configurations side by side, which
   must then share one seed range. With `runs` (labels), only those configurations, in that
   order; with `seeds` (lo, hi), only the seeds lo..hi-1 of each (configurations run at 10
-  seeds beside others at 5). Writes config.json, agents.npz and manifest.json naming the
-  parts, then summary, claims and figures by report.redraw. Raises MergeError naming the
+  seeds beside others at 5). Writes config.json, agents.npz (and params.npz where every part
+  has one) and manifest.json naming the parts, then summary, claims and figures by
+  report.redraw. Raises MergeError naming the
   first reason it cannot."""
   t, started = time.perf_counter(), dt.datetime.now(dt.timezone.utc)
   out_dir = pathlib.Path(out_dir)
@@ -244,7 +253,10 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
           f"(seeds {lo}..{lo + n - 1})")
   out_dir.mkdir(parents=True, exist_ok=True)
   results.save_json(out_dir / "config.json", cfg)
+  merged, params = results.split_params(merged)
   results.save_npz(out_dir / "agents.npz", **merged)
+  if params:
+    results.save_npz(out_dir / "params.npz", **params)
   # wall_time_s is the merge's own; each part's manifest keeps its run's
   extra = {"merged_from": [{"folder": str(p[2]), "first_seed": p[0], "seeds": p[1],
                             "runs": labels, "manifest": p[4]} for p, labels in used],

@@ -780,3 +780,28 @@ def test_the_preregistered_grids_are_the_papers_17_configurations_on_held_out_se
     assert len({r["behaviour"] or cfg["learning"]["behaviour"] for r in runs}) == 1, name
   assert grids["fast_umaze_soft"]["learning"]["behaviour"] == "soft"
   assert {c["env"]["maze"] for c in grids.values()} == {"umaze", "tmaze", "three_room"}
+
+
+def test_merge_joins_the_agents_parameters(tmaze_sweep, tmp_path):
+  """params.npz merges agent by agent as agents.npz does (each configuration's seed ranges
+  in seed order); where a part has none, the merge has none and still succeeds."""
+  from softdmp_jax import results
+
+  cfg = json.loads((tmaze_sweep / "config.json").read_text())
+  runs, seeds = len(cfg["run"]), cfg["learning"]["seeds"]
+  leaf = np.arange(runs * seeds * 2 * 3, dtype=np.float32).reshape(runs * seeds, 2, 3)
+  name = results.PARAMS_PREFIX + "params/Dense_0/bias"
+  a, b = tmp_path / "a", tmp_path / "b"
+  for folder, lo, n in ((a, 0, 3), (b, 3, 2)):
+    _seed_slice(tmaze_sweep, folder, lo, n)
+    part = leaf.reshape(runs, seeds, 2, 3)[:, lo:lo + n].reshape(-1, 2, 3)
+    results.save_npz(folder / "params.npz", **{name: part})
+  assert cli.main(["merge", str(b), str(a), "--out", str(tmp_path / "m")]) == 0
+  with np.load(tmp_path / "m" / "params.npz") as f:
+    assert f.files == [name]
+    np.testing.assert_array_equal(f[name], leaf)
+  with np.load(tmp_path / "m" / "agents.npz") as f:
+    assert name not in f.files
+  (b / "params.npz").unlink()
+  assert cli.main(["merge", str(b), str(a), "--out", str(tmp_path / "m2")]) == 0
+  assert not (tmp_path / "m2" / "params.npz").exists()

@@ -134,17 +134,28 @@ def _cmd_merge(args) -> int:
   return 0
 
 
-def _cmd_inspect(args) -> int:
-  from softdmp_jax.checkpoint import CheckpointError
-  from softdmp_jax.config import build_spec
-  from softdmp_jax.envs.layout import LayoutError
+def _saved_spec(cfg: dict, where: str):
+  """The Spec of a results folder's or checkpoint's saved config; one ConfigError where it
+  lacks a key the current code needs (written by an older version)."""
+  from softdmp_jax.config import ConfigError, build_spec
 
   try:
+    return build_spec(cfg, where)
+  except KeyError as err:
+    raise ConfigError(f"{where}: lacks {err}, which this version needs (written by an "
+                      "older one)") from None
+
+
+def _cmd_inspect(args) -> int:
+  from softdmp_jax.checkpoint import CheckpointError
+  from softdmp_jax.envs.layout import LayoutError
+
+  try:  # a ConfigError is a ValueError
     from softdmp_jax.deep.inspect import inspect, saved_configs
 
     for folder in args.folder:
       where = f"{folder}/checkpoint/config.json"
-      inspect(folder, [build_spec(c, where) for c in saved_configs(folder)])
+      inspect(folder, [_saved_spec(c, where) for c in saved_configs(folder)])
   except (FileNotFoundError, ValueError, LayoutError, CheckpointError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -155,7 +166,7 @@ def _cmd_rollout(args) -> int:
   import json
   import pathlib
 
-  from softdmp_jax.config import ConfigError, build_spec
+  from softdmp_jax.config import ConfigError
   from softdmp_jax.envs.layout import LayoutError
 
   if args.steps < 1:
@@ -167,11 +178,11 @@ def _cmd_rollout(args) -> int:
     where = pathlib.Path(args.folder) / "config.json"
     if not where.is_file():
       raise RolloutError(f"{args.folder}: no config.json (not a results folder)")
-    spec = build_spec(json.loads(where.read_text()), str(where))
+    spec = _saved_spec(json.loads(where.read_text()), str(where))
     if spec.kind != "maze_learning":
       raise RolloutError(f"{args.folder}: a {spec.kind} sweep; rollouts are of maze agents")
     rollout_agent(args.folder, spec, args.run, args.seed, args.steps, args.out, args.fps)
-  except (RolloutError, ConfigError, LayoutError, KeyError) as err:
+  except (RolloutError, ConfigError, LayoutError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   return 0

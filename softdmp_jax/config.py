@@ -11,13 +11,12 @@ can be overridden with `section.key=value` strings (parsed as TOML values).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import inspect
 import math
 import pathlib
 import tomllib
-import dataclasses
-from dataclasses import dataclass
 from typing import Any, Callable
 
 from softdmp_jax.deep.agent import DeepConfig, hparams_for
@@ -41,7 +40,7 @@ class ConfigError(ValueError):
   """A config that cannot run; the message names the file and key."""
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class Key:
   kind: str  # "float", "int", "str", "bool", "eta" (float, +-inf allowed, NaN not), "etas",
   # "ints", "floats" (non-empty lists)

@@ -80,10 +80,16 @@ STATE_SHARE = 0.75
 H100_BYTES = 81_559 * 2**20
 
 
+def fits(state: int, limit: float) -> bool:
+  """Whether a run's state of `state` bytes per device leaves the step its working memory
+  on a device where JAX may use `limit` bytes."""
+  return state <= STATE_SHARE * limit
+
+
 def fits_h100(state: int) -> bool:
   """Whether a run's state of `state` bytes on one device passes check_fits on an 80 GB
   H100 at the CLI's memory fraction."""
-  return state <= STATE_SHARE * float(GPU_MEMORY_FRACTION) * H100_BYTES
+  return fits(state, float(GPU_MEMORY_FRACTION) * H100_BYTES)
 
 
 def check_fits(abstract_state, n_devices: int, what: str, settings: str) -> int:
@@ -93,7 +99,7 @@ def check_fits(abstract_state, n_devices: int, what: str, settings: str) -> int:
   bytes per device."""
   per_device = -(-state_bytes(abstract_state) // max(1, n_devices))
   limit = device_bytes_limit()
-  if limit is not None and per_device > STATE_SHARE * limit:
+  if limit is not None and not fits(per_device, limit):
     raise DeviceMemoryError(
         f"{what}: its state needs {per_device / 2**30:.1f} GiB per device, more than "
         f"{STATE_SHARE:.0%} of the {limit / 2**30:.1f} GiB JAX may use there (the rest is the "

@@ -7,15 +7,14 @@ from softdmp_jax.deep.sweep import grid_state_bytes
 from softdmp_jax.parallel import H100_BYTES, STATE_SHARE, fits_h100
 from softdmp_jax.sweeps import prepare
 
-MAZE_SWEEPS = sorted(p.relative_to(SWEEP_DIR).with_suffix("").as_posix()
-                     for p in SWEEP_DIR.rglob("*.toml")
-                     if 'kind = "maze_learning"' in p.read_text() or "extends" in p.read_text())
+SWEEPS = sorted(p.relative_to(SWEEP_DIR).with_suffix("").as_posix()
+                for p in SWEEP_DIR.rglob("*.toml"))
 
 
 @pytest.mark.slow
 def test_every_shipped_maze_sweep_fits_an_h100():
   sizes = {}
-  for name in MAZE_SWEEPS:
+  for name in SWEEPS:
     spec = load_spec(name)
     if spec.kind != "maze_learning":
       continue

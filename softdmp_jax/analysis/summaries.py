@@ -170,10 +170,7 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
   seed_len = length.mean(1) if common else np.full(len(length), nan)
   seed_coll = coll.mean(1) if common else np.full(len(coll), nan)
   bumps = d["bumps"][:, :common].astype(np.float64)
-  added = d["replay_added"].astype(np.float64)
   maxpain = is_maxpain(run["method"])
-  values = d["value_sum"] / np.maximum(d["value_n"][:, None, :], 1)  # [N, module, state]
-  acted = np.maximum(d["value_n"].sum(1).astype(np.float64), 1)  # robot-steps acted in
   lo_l, hi_l = mean_ci(seed_len)
   lo_c, hi_c = mean_ci(seed_coll)
   untrained = untrained_modules(run["method"], d["updates"])
@@ -203,14 +200,7 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
       "untrained_seeds": int(untrained.sum()),
       "updates_plus_min": int(d["updates"][:, 0].min()),
       "updates_minus_min": int(d["updates"][:, 1].min()) if maxpain else "",
-      "routed_negative_frac": (float((added[:, 1] / np.maximum(added.sum(1), 1)).mean())
-                               if method_info(run["method"]).separate_buffers else ""),
-      "acting_plus_frac": float((d["acted_plus"] / acted).mean()) if maxpain else "",
-      "contact_state_frac": float((d["value_n"][:, 1] / acted).mean()),
-      "v_plus_free": float(values[:, 0, 0].mean()),
-      "v_plus_contact": float(values[:, 0, 1].mean()),
-      "v_minus_abs_free": float(values[:, 1, 0].mean()) if maxpain else "",
-      "v_minus_abs_contact": float(values[:, 1, 1].mean()) if maxpain else "",
+      **readings(run, d, added="replay_added"),
       **(tail_diagnostics(run, d) if "tail_from" in d else {}),
   }
 
@@ -236,11 +226,32 @@ def mechanism_of_seed(run: dict, d: dict, j: int) -> dict:
           "v_minus_abs_contact": float(values[1, 1]) if maxpain else ""}
 
 
+def readings(run: dict, d: dict, added: str, prefix: str = "") -> dict:
+  """A configuration's mean mechanism readings over its agents (READINGS), from their
+  counters over one window (prefix "": the whole run; "tail_": the last quarter's), `added`
+  naming the transitions written per buffer: the share routed to the negative buffer
+  (softDMP-sep), of robot-steps acting from pi+ (MaxPain) and in wall contact, and V+ and |V-|
+  at the backup's etas in free and contact states. Counters a method has no use for are not
+  read."""
+  maxpain = is_maxpain(run["method"])
+  value_n = d[prefix + "value_n"]
+  values = d[prefix + "value_sum"] / np.maximum(value_n[:, None, :], 1)  # [N, module, state]
+  acted = np.maximum(value_n.sum(1).astype(np.float64), 1)  # robot-steps acted in
+  routed = lambda a: float((a[:, 1] / np.maximum(a.sum(1), 1)).mean())
+  out = (routed(d[added].astype(np.float64)) if method_info(run["method"]).separate_buffers
+         else "",
+         float((d[prefix + "acted_plus"] / acted).mean()) if maxpain else "",
+         float((value_n[:, 1] / acted).mean()),
+         float(values[:, 0, 0].mean()), float(values[:, 0, 1].mean()),
+         float(values[:, 1, 0].mean()) if maxpain else "",
+         float(values[:, 1, 1].mean()) if maxpain else "")
+  return dict(zip(READINGS, out))
+
+
+READINGS = ("routed_negative_frac", "acting_plus_frac", "contact_state_frac", "v_plus_free",
+            "v_plus_contact", "v_minus_abs_free", "v_minus_abs_contact")
 TAIL_COLUMNS = ("tail_from_step", "untrained_seeds_last_quarter",
-                "routed_negative_frac_last_quarter", "acting_plus_frac_last_quarter",
-                "contact_state_frac_last_quarter", "v_plus_free_last_quarter",
-                "v_plus_contact_last_quarter", "v_minus_abs_free_last_quarter",
-                "v_minus_abs_contact_last_quarter")
+                *(f"{k}_last_quarter" for k in READINGS))
 
 
 def tail_diagnostics(run: dict, d: dict) -> dict:
@@ -252,28 +263,13 @@ def tail_diagnostics(run: dict, d: dict) -> dict:
   if not started.any():
     return dict.fromkeys(TAIL_COLUMNS, "")
   d = {k: d[k][started] for k in d if k.startswith("tail_")}
-  maxpain = is_maxpain(run["method"])
-  added = d["tail_added"].astype(np.float64)
-  acted = np.maximum(d["tail_value_n"].sum(1).astype(np.float64), 1)
-  values = d["tail_value_sum"] / np.maximum(d["tail_value_n"][:, None, :], 1)
-  row = {
-      # the earliest step any agent's counters began at (a resumed, extended run's may be
-      # before its own last quarter)
-      "tail_from_step": int(d["tail_from"].min()),
-      "untrained_seeds_last_quarter": int(untrained_modules(run["method"],
-                                                            d["tail_updates"]).sum()),
-      "routed_negative_frac_last_quarter": (
-          float((added[:, 1] / np.maximum(added.sum(1), 1)).mean())
-          if method_info(run["method"]).separate_buffers else ""),
-      "acting_plus_frac_last_quarter": (float((d["tail_acted_plus"] / acted).mean())
-                                        if maxpain else ""),
-      "contact_state_frac_last_quarter": float((d["tail_value_n"][:, 1] / acted).mean()),
-      "v_plus_free_last_quarter": float(values[:, 0, 0].mean()),
-      "v_plus_contact_last_quarter": float(values[:, 0, 1].mean()),
-      "v_minus_abs_free_last_quarter": float(values[:, 1, 0].mean()) if maxpain else "",
-      "v_minus_abs_contact_last_quarter": float(values[:, 1, 1].mean()) if maxpain else "",
-  }
-  return row
+  window = readings(run, d, added="tail_added", prefix="tail_")
+  # the earliest step any agent's counters began at (a resumed, extended run's may be before
+  # its own last quarter)
+  return {"tail_from_step": int(d["tail_from"].min()),
+          "untrained_seeds_last_quarter": int(untrained_modules(run["method"],
+                                                                d["tail_updates"]).sum()),
+          **{f"{k}_last_quarter": v for k, v in window.items()}}
 
 
 def best_per_method(rows: list[dict]) -> list[dict]:

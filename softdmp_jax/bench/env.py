@@ -62,7 +62,8 @@ def measure(env, batch: int, steps: int, seed: int = 0, profile_dir=None) -> dic
     views = profiling.top_kernels(profile_dir, n=30)
     print(profiling.format_table(views, per=steps), flush=True)
     profile = {"steps": steps, "views": views}
-  return {"profile": profile, "batch": batch, "steps": steps, "compile_s": compile_s, "run_s": best,
+  return {"profile": profile, "batch": batch, "steps": steps, "compile_s": compile_s,
+          "run_s": best,
           "env_steps_per_s": batch * steps / best, "state_bytes_per_env": state_bytes / batch,
           "temp_bytes_per_env": (temp / batch) if temp else None,
           "vs_gazebo_per_robot": batch * steps / best / GAZEBO_STEPS_PER_S}

@@ -25,8 +25,7 @@ import numpy as np
 from softdmp_jax import operators as ops
 from softdmp_jax import results
 from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
-from softdmp_jax.deep.agent import make_train, needs_separate_buffers
-from softdmp_jax.deep.sweep import build_grid
+from softdmp_jax.deep.sweep import build_grid, grid_trainer, identity_of
 from softdmp_jax.envs.layout import load_layout
 from softdmp_jax.parallel import pad_batch
 from softdmp_jax.spec import Spec
@@ -52,14 +51,12 @@ def restore(folder, specs: list[Spec]) -> tuple:
   the sweeps `specs` (those of `saved_configs`); CheckpointError, before anything compiles,
   if there is none."""
   path = pathlib.Path(folder) / "checkpoint"
-  cfgs = [s.resolved for s in specs]
-  ckpt = SweepCheckpoints(path, {"joint": cfgs} if len(cfgs) > 1 else cfgs[0])
+  ckpt = SweepCheckpoints(path, identity_of(specs))
   step = ckpt.latest()
   if step is None:
     raise CheckpointError(f"{path}: no complete checkpoint")
   grid = build_grid(specs, [load_layout(s.maze) for s in specs], log=lambda *_: None)
-  trainer = make_train(grid.env, grid.spec.learner,
-                       separate_buffers=needs_separate_buffers(grid.hp.learner))
+  trainer = grid_trainer(grid)
   # the batch as it was saved: padded to the device count of the run that saved it
   stored = next(iter(ckpt.manager.item_metadata(step).values())).shape[0]
   n = len(grid.labels)

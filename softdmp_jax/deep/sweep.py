@@ -119,12 +119,23 @@ class Grid:
 
   @property
   def identity(self) -> dict:
-    cfgs = [s.resolved for s in self.specs]
-    return {"joint": cfgs} if len(cfgs) > 1 else cfgs[0]
+    return identity_of(self.specs)
 
   @property
   def name(self) -> str:
     return "+".join(s.name for s in self.specs)
+
+
+def identity_of(specs: list[Spec]) -> dict:
+  """What a grid's checkpoints are checked against: its resolved config, or a joint run's."""
+  cfgs = [s.resolved for s in specs]
+  return {"joint": cfgs} if len(cfgs) > 1 else cfgs[0]
+
+
+def grid_trainer(grid: Grid):
+  """The learner of the whole grid (softDMP-sep's negative buffers where any agent has one)."""
+  return make_train(grid.env, grid.spec.learner,
+                    separate_buffers=needs_separate_buffers(grid.hp.learner))
 
 
 def build_grid(specs: list[Spec], layouts: list, log=print) -> Grid:
@@ -153,9 +164,7 @@ def grid_state_bytes(specs: list[Spec], layouts: list) -> int:
   """Bytes of the training state of the grid of `specs` on one device (replay, episode
   records, parameters, optimiser and env states), from shapes alone: nothing compiles."""
   grid = build_grid(specs, layouts, log=lambda *_: None)
-  trainer = make_train(grid.env, grid.spec.learner,
-                       separate_buffers=needs_separate_buffers(grid.hp.learner))
-  return state_bytes(jax.eval_shape(trainer.init, grid.keys, grid.hp))
+  return state_bytes(jax.eval_shape(grid_trainer(grid).init, grid.keys, grid.hp))
 
 
 def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, log,

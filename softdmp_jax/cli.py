@@ -173,7 +173,7 @@ def _cmd_rollout(args) -> int:
     print(f"softdmp: --steps must be a positive integer, got {args.steps}", file=sys.stderr)
     return 2
   try:
-    from softdmp_jax.deep.rollout import RolloutError, rollout_agent
+    from softdmp_jax.deep.rollout import RolloutError, report_rollouts, rollout_agent
 
     where = pathlib.Path(args.folder) / "config.json"
     if not where.is_file():
@@ -181,7 +181,18 @@ def _cmd_rollout(args) -> int:
     spec = _saved_spec(json.loads(where.read_text()), str(where))
     if spec.kind != "maze_learning":
       raise RolloutError(f"{args.folder}: a {spec.kind} sweep; rollouts are of maze agents")
-    rollout_agent(args.folder, spec, args.run, args.seed, args.steps, args.out, args.fps)
+    if args.report:
+      if args.run is not None or args.out is not None:
+        raise RolloutError("--report picks its agents and names their files: drop --run and "
+                           "--out")
+      cfg = json.loads(where.read_text())
+      report_rollouts(args.folder, spec, cfg, args.steps, args.keep_params, args.fps)
+    elif args.run is None:
+      raise RolloutError("name the agent with --run LABEL [--seed J], or use --report")
+    else:
+      if args.keep_params:
+        raise RolloutError("--keep-params goes with --report")
+      rollout_agent(args.folder, spec, args.run, args.seed, args.steps, args.out, args.fps)
   except (RolloutError, ConfigError, LayoutError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -348,12 +359,17 @@ def build_parser() -> argparse.ArgumentParser:
   sp = sub.add_parser("rollout", help="an animation of one trained maze agent from a results "
                       "folder (its params.npz): the path on the map, camera and lidar")
   sp.add_argument("folder", help="a maze sweep's results folder (results/umaze)")
-  sp.add_argument("--run", required=True, metavar="LABEL", help="the configuration's label")
+  sp.add_argument("--run", default=None, metavar="LABEL", help="the configuration's label")
   sp.add_argument("--seed", type=int, default=0, help="the agent's seed (default 0)")
   sp.add_argument("--steps", type=int, default=300, help="control steps to roll out")
   sp.add_argument("--out", default=None, help="GIF or MP4 path (default "
                   "FOLDER/rollouts/LABEL_seedJ.gif)")
   sp.add_argument("--fps", type=int, default=10, help="frames per second")
+  sp.add_argument("--report", action="store_true", help="instead of --run: the first episode "
+                  "of the agents a report shows (the best configuration's and the best "
+                  "softDMP's median-seed agent), into FOLDER/rollouts/")
+  sp.add_argument("--keep-params", action="store_true", help="with --report: then keep only "
+                  "those agents' parameters in params.npz (for a folder to commit)")
   sp.set_defaults(fn=_cmd_rollout)
 
   sp = sub.add_parser("inspect", help="a maze sweep's agents at the walls, from its kept "

@@ -61,7 +61,8 @@ def _load(folder: pathlib.Path) -> tuple[dict, dict, dict]:
     agents = {k: f[k] for k in f.files}
   if (folder / "params.npz").is_file():  # merged as the agents' fields are, agent by agent
     with np.load(folder / "params.npz") as f:
-      agents.update({k: f[k] for k in f.files})
+      if results.params_rows(f) is None:  # a file that kept only some agents does not merge
+        agents.update({k: f[k] for k in f.files})
   return cfg, manifest, agents
 
 

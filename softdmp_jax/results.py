@@ -38,12 +38,42 @@ AGENT_FIELDS = ("labels", "steps", "loss", "replay_added") + EPISODE_FIELDS + DI
 # of the parameter tree, named PARAMS_PREFIX + its path ("params/params/Dense_0/kernel"),
 # [agents, modules (Q+, Q-; SQL: Q, unused), ...]
 PARAMS_PREFIX = "params/"
+# a params.npz that keeps only some agents (`keep_params`, for a committed folder) also holds
+# PARAMS_AGENTS [k]: their positions in the sweep's batch; without it, row i is agent i
+PARAMS_AGENTS = "agents"
 
 
 def split_params(agents: dict) -> tuple[dict, dict]:
   """A trainer's arrays as (agents.npz's fields, params.npz's leaves)."""
   params = {k: v for k, v in agents.items() if k.startswith(PARAMS_PREFIX)}
   return {k: v for k, v in agents.items() if k not in params}, params
+
+def params_rows(files) -> dict[int, int] | None:
+  """{agent position: row} of a params.npz's leaves where it keeps only some agents
+  (PARAMS_AGENTS), None where it keeps every agent in batch order."""
+  if PARAMS_AGENTS not in files:
+    return None
+  return {int(a): row for row, a in enumerate(files[PARAMS_AGENTS])}
+
+
+def keep_params(path: pathlib.Path, agents) -> list[int]:
+  """Rewrite params.npz at `path` to keep only the agents at batch positions `agents` (those
+  a report shows), recording them in PARAMS_AGENTS; agents it has already dropped cannot be
+  kept. Returns the positions kept, sorted."""
+  with np.load(path) as f:
+    files = {k: f[k] for k in f.files}
+  rows = params_rows(files)
+  keep = sorted(set(int(a) for a in agents))
+  n = len(next(v for k, v in files.items() if k.startswith(PARAMS_PREFIX)))
+  have = rows if rows is not None else {i: i for i in range(n)}
+  missing = [a for a in keep if a not in have]
+  if missing:
+    raise ValueError(f"{path} does not hold agents {missing} (it keeps {sorted(have)})")
+  take = [have[a] for a in keep]
+  leaves = {k: v[take] for k, v in files.items() if k.startswith(PARAMS_PREFIX)}
+  save_npz(path, **leaves, **{PARAMS_AGENTS: np.asarray(keep, np.int32)})
+  return keep
+
 
 PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "mujoco", "mujoco-mjx",
             "matplotlib", "softdmp-jax")

@@ -805,3 +805,36 @@ def test_merge_joins_the_agents_parameters(tmaze_sweep, tmp_path):
   (b / "params.npz").unlink()
   assert cli.main(["merge", str(b), str(a), "--out", str(tmp_path / "m2")]) == 0
   assert not (tmp_path / "m2" / "params.npz").exists()
+  # a file that keeps only the report's agents (keep_params) does not merge either
+  assert results.keep_params(a / "params.npz", [4, 1, 4]) == [1, 4]
+  with np.load(a / "params.npz") as f:
+    assert results.params_rows(f) == {1: 0, 4: 1}
+    np.testing.assert_array_equal(f[name], leaf.reshape(runs, seeds, 2, 3)[:, :3]
+                                  .reshape(-1, 2, 3)[[1, 4]])
+  with pytest.raises(ValueError, match=r"does not hold agents \[0\]"):
+    results.keep_params(a / "params.npz", [0, 1])
+  results.save_npz(b / "params.npz", **{name: leaf.reshape(runs, seeds, 2, 3)[:, 3:]
+                                        .reshape(-1, 2, 3)})
+  assert cli.main(["merge", str(b), str(a), "--out", str(tmp_path / "m3")]) == 0
+  assert not (tmp_path / "m3" / "params.npz").exists()
+
+
+def test_the_report_animates_the_best_and_the_best_softdmp_median_seed():
+  """report_agents: the highest mean own-last-quarter success (ties: shorter steps), its
+  lower-median seed by step length, and the best softDMP's where the best is not one."""
+  from softdmp_jax.analysis.summaries import report_agents
+
+  def rows(label, method, success, lengths):
+    return [{"label": label, "method": method, "seed": j, "success_own_last_quarter": success,
+             "step_length_own_last_quarter": n} for j, n in enumerate(lengths)]
+  seed_rows = (rows("DQN", "dqn", 0.9, [50, 40, 60, 30]) + rows("SQL 0", "sql", 0.95,
+               [80, 20, 50, 70]) + rows("one", "softdmp_one", 0.95, [90, 90, 90, 90])
+               + rows("sep", "softdmp_sep", 0.5, [10, 10, 10, 10]))
+  assert report_agents(seed_rows) == [
+      {"label": "SQL 0", "seed": 2, "why": "best configuration"},  # 50 of 20, 50, 70, 80
+      {"label": "one", "seed": 1, "why": "best softDMP"}]  # ties at 90: the lower seeds first
+  best_is_soft = [dict(r, success_own_last_quarter=1.0) if r["label"] == "sep" else r
+                  for r in seed_rows]
+  assert report_agents(best_is_soft) == [{"label": "sep", "seed": 1, "why": "best configuration"}]
+  with pytest.raises(ValueError, match="no agents"):
+    report_agents([])

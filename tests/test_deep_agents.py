@@ -4,6 +4,7 @@ import csv
 import functools
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -300,6 +301,23 @@ def test_rollout_of_a_trained_agent(smoke, tmp_path, capsys):
   assert "no configuration 'nope'" in capsys.readouterr().err
   assert cli.main(["rollout", str(smoke), "--run", "DQN", "--seed", "5"]) == 2
   assert "seed 5 is not among its seeds 0..1" in capsys.readouterr().err
+  # the report's agents: each one's first episode, then only their parameters kept
+  folder = tmp_path / "smoke_maze"
+  shutil.copytree(smoke, folder)
+  assert cli.main(["rollout", str(folder), "--report", "--run", "DQN"]) == 2
+  assert "drop --run" in capsys.readouterr().err
+  assert cli.main(["rollout", str(folder), "--report", "--steps", "12", "--keep-params"]) == 0
+  log = capsys.readouterr().out
+  gifs = sorted((folder / "rollouts").glob("*.gif"))
+  assert 1 <= len(gifs) <= 2 and "best configuration: " in log and "now keeps only agents" in log
+  assert all(Image.open(p).n_frames <= 13 for p in gifs)
+  with np.load(folder / "params.npz") as f:
+    kept = list(f["agents"])
+    assert len(kept) == len(gifs) and all(f[k].shape[0] == len(kept) for k in shapes)
+  others = [i for i in range(len(g["labels"])) if i not in kept]
+  label, seed = g["labels"][others[0]], others[0] % 2
+  assert cli.main(["rollout", str(folder), "--run", str(label), "--seed", str(seed)]) == 2
+  assert "keeps only the parameters of the agents its report shows" in capsys.readouterr().err
 
 
 @pytest.mark.slow

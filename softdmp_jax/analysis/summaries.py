@@ -281,3 +281,33 @@ def best_per_method(rows: list[dict]) -> list[dict]:
     if cand:
       out.append(min(cand, key=lambda r: (r["step_length_mean"], r["collisions_mean"])))
   return out
+
+
+SOFTDMP = ("softdmp_one", "softdmp_sep")
+
+
+def report_agents(seed_rows: list[dict]) -> list[dict]:
+  """The agents a report animates (`softdmp rollout --report`): the median-seed agent of the
+  best configuration and of the best softDMP configuration. Best: the highest mean own
+  last-quarter success over seeds (seeds.csv's `success_own_last_quarter`), ties to the
+  shorter own last-quarter step length; the median seed: the lower median of the
+  configuration's seeds by own last-quarter step length. One agent when the best
+  configuration is a softDMP. Returns [{"label", "seed", "why"}]."""
+  runs: dict[str, list[dict]] = {}
+  for r in seed_rows:
+    runs.setdefault(r["label"], []).append(r)
+  score = lambda rows: (-np.mean([float(r["success_own_last_quarter"]) for r in rows]),
+                        np.mean([float(r["step_length_own_last_quarter"]) for r in rows]))
+  ranked = sorted(runs, key=lambda label: score(runs[label]))
+  if not ranked:
+    raise ValueError("no agents to choose from")
+  picks = [(ranked[0], "best configuration")]
+  soft = [label for label in ranked if runs[label][0]["method"] in SOFTDMP]
+  if soft and soft[0] != ranked[0]:
+    picks.append((soft[0], "best softDMP"))
+  out = []
+  for label, why in picks:
+    rows = sorted(runs[label], key=lambda r: (float(r["step_length_own_last_quarter"]),
+                                              int(r["seed"])))
+    out.append({"label": label, "seed": int(rows[(len(rows) - 1) // 2]["seed"]), "why": why})
+  return out

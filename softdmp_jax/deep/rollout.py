@@ -16,6 +16,7 @@ import jax
 import numpy as np
 
 from softdmp_jax import plots, results
+from softdmp_jax.analysis import summaries
 from softdmp_jax.deep.agent import make_train
 from softdmp_jax.deep.sweep import build_env, grid_hparams
 from softdmp_jax.envs.render import draw_top_down
@@ -50,7 +51,13 @@ def load_agent_params(folder, index: int) -> dict:
   if not path.is_file():
     raise RolloutError(f"{folder}: no params.npz (a finished maze sweep writes one)")
   with np.load(path) as f:
-    flat = {k.removeprefix(results.PARAMS_PREFIX): f[k][index] for k in f.files}
+    rows = results.params_rows(f)
+    if rows is not None and index not in rows:
+      raise RolloutError(f"{path} keeps only the parameters of the agents its report shows "
+                         f"(batch positions {sorted(rows)}), not agent {index}")
+    row = index if rows is None else rows[index]
+    flat = {k.removeprefix(results.PARAMS_PREFIX): f[k][row] for k in f.files
+            if k.startswith(results.PARAMS_PREFIX)}
   return flax.traverse_util.unflatten_dict(flat, sep="/")
 
 
@@ -67,21 +74,22 @@ def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
   hp = jax.tree.map(lambda x: x[0], grid_hparams((run,), 1, spec.defaults))
   eta_act = acting_etas(hp.behaviour, hp.eta, hp.tau0 / (1.0 + episodes_done * hp.tau_k))
 
-  def act(obs, key):
-    q = jax.vmap(net.apply, (0, None))(params, obs)
-    u = jax.random.uniform(key, (2,))
-    return sample_action(behaviour_probs(hp.learner, q, hp, eta_act), 0.0, u[0], u[1])
-
-  def body(state, key):
-    a = act(state.obs, key)
-    nxt = env.step(state, a)
-    goal = nxt.info["episode_metrics"]["success"]
-    return nxt, (nxt.data.qpos, nxt.obs, a, nxt.reward, nxt.done | nxt.truncated, goal)
+  def run_all(params, hp, eta_act, start, keys):
+    # the agent enters as arguments, not constants: one compiled program serves every agent
+    # of a sweep (and, through JAX's persistent cache, every later rollout of it)
+    def body(state, key):
+      q = jax.vmap(net.apply, (0, None))(params, state.obs)
+      u = jax.random.uniform(key, (2,))
+      a = sample_action(behaviour_probs(hp.learner, q, hp, eta_act), 0.0, u[0], u[1])
+      nxt = env.step(state, a)
+      goal = nxt.info["episode_metrics"]["success"]
+      return nxt, (nxt.data.qpos, nxt.obs, a, nxt.reward, nxt.done | nxt.truncated, goal)
+    return jax.lax.scan(body, start, keys)[1]
 
   k_reset, k_act = jax.random.split(jax.random.key(seed))
-  run_all = jax.jit(lambda s, ks: jax.lax.scan(body, s, ks))
   start = jax.jit(env.reset)(k_reset)
-  _, (qpos, obs, action, reward, ended, goal) = run_all(start, jax.random.split(k_act, steps))
+  qpos, obs, action, reward, ended, goal = jax.jit(run_all)(
+      params, hp, eta_act, start, jax.random.split(k_act, steps))
   cat = lambda a, b: np.concatenate([np.asarray(a)[None], np.asarray(b)])
   return {"env": env, "qpos": cat(start.data.qpos, qpos),
           "obs": jax.tree.map(cat, start.obs, obs), "action": np.asarray(action),
@@ -132,15 +140,30 @@ def animate(roll: dict, out, title: str, fps: int = 10) -> pathlib.Path:
   return out
 
 
+def first_episode(roll: dict) -> dict:
+  """The rollout up to the end of its first episode (all of it where none ended)."""
+  ends = np.flatnonzero(roll["ended"])
+  if not len(ends):
+    return roll
+  n = int(ends[0]) + 1
+  return {**roll, "qpos": roll["qpos"][:n + 1], "obs": jax.tree.map(lambda x: x[:n + 1],
+                                                                     roll["obs"]),
+          **{k: roll[k][:n] for k in ("action", "reward", "ended", "goal")}}
+
+
 def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=None,
-                  fps: int = 10, log=print) -> pathlib.Path:
+                  fps: int = 10, log=print, one_episode: bool = False) -> pathlib.Path:
   """Roll out and animate the agent (`label`, `seed`) of the sweep in `folder` (`spec`, its
-  config.json); returns the animation's path (default folder/rollouts/LABEL_seedJ.gif)."""
+  config.json); returns the animation's path (default folder/rollouts/LABEL_seedJ.gif).
+  one_episode: stop the animation where the first episode ends (at most `steps`)."""
   index = agent_index(spec, label, seed)
   params = load_agent_params(folder, index)
   with np.load(pathlib.Path(folder) / "agents.npz") as f:
     episodes_done = int(f["count"][index])
   roll = rollout(spec, params, index, steps, seed, episodes_done)
+  if one_episode:
+    roll = first_episode(roll)
+    steps = len(roll["action"])
   goals = int(roll["goal"].sum())
   safe = "".join(c if c.isalnum() else "_" for c in label).strip("_")
   out = (pathlib.Path(out) if out else
@@ -149,3 +172,26 @@ def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=Non
   log(f"{out}: {steps} steps of {label} (seed {seed}), {int(roll['ended'].sum())} episode "
       f"ends, {goals} at the goal")
   return out
+
+
+def report_rollouts(folder, spec: Spec, cfg: dict, steps: int, keep: bool = False,
+                    fps: int = 10, log=print) -> list[pathlib.Path]:
+  """Animate the agents a report shows (summaries.report_agents, from the folder's
+  agents.npz): each one's first episode, at most `steps` control steps, into
+  folder/rollouts/. keep: then rewrite params.npz to hold only those agents' parameters
+  (results.keep_params), for a folder that is committed."""
+  folder = pathlib.Path(folder)
+  with np.load(folder / "agents.npz") as f:
+    agents = {k: f[k] for k in f.files if k != "labels"}
+  per_run = summaries.split_runs(agents, spec.seeds.count, range(len(cfg["run"])))
+  picks = summaries.report_agents(summaries.per_seed_rows(cfg, per_run))
+  paths = []
+  for pick in picks:
+    log(f"  {pick['why']}: {pick['label']}, median seed {pick['seed']}")
+    paths.append(rollout_agent(folder, spec, pick["label"], pick["seed"], steps, fps=fps,
+                               log=log, one_episode=True))
+  if keep:
+    kept = results.keep_params(folder / "params.npz",
+                               [agent_index(spec, p["label"], p["seed"]) for p in picks])
+    log(f"  {folder}/params.npz now keeps only agents {kept} (the report's)")
+  return paths

@@ -254,7 +254,7 @@ def _one_hot_qvi_run(methods, n_steps, robots=1, updates_per_step=1):
   trainer = make_train(env, cfg, network=OneHotLinearQ(env.num_actions))
   one = lambda x: jnp.full(1, x)
   rates = dict(alpha=0.5, alpha_minus=0.5, gamma=0.9, gamma_plus=0.9, gamma_minus=0.9,
-               epsilon=1.0)
+               epsilon=1.0, tail_start=cfg.tail_start)
   plus = mdp.replace(rewards=jnp.maximum(mdp.rewards, 0.0))
   minus = mdp.replace(rewards=jnp.minimum(mdp.rewards, 0.0))
   qvi = lambda m, eta: np.asarray(q_value_iteration(m, eta, 0.9, tol=1e-7).q)

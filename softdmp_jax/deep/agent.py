@@ -75,6 +75,9 @@ class DeepHParams:
   one-maze env), so one program can train on several mazes at once. behaviour: int32, the
   acting reading (index into policies.BEHAVIOURS); tau0, tau_k: the "boltzmann" reading's
   temperature schedule tau_i = tau0 / (1 + i tau_k) over the agent's episodes i.
+  tail_start: int32, the control step the last-quarter counters (Diagnostics.tail_*) begin
+  at, a sweep's DeepConfig.tail_start: a leaf rather than a constant, so that runs of any
+  length (and a run extended by --resume) share one compiled program.
   """
 
   eta: jax.Array
@@ -86,6 +89,11 @@ class DeepHParams:
   behaviour: jax.Array
   tau0: jax.Array
   tau_k: jax.Array
+  tail_start: jax.Array
+
+
+# hparams_for's tail_start when none is given: counters that never begin (tail_from stays -1)
+NO_TAIL = np.iinfo(np.int32).max
 
 
 @dataclasses.dataclass(frozen=True)
@@ -396,7 +404,7 @@ def make_train(env, config: DeepConfig, network=None,
                      value_sum=d.value_sum.at[:, contact].add(values.T),
                      value_n=d.value_n.at[contact].add(1))
     # the last quarter's counters: zeroed where it begins, then counting
-    step, start = agent.t, config.tail_start
+    step, start = agent.t, hp.tail_start
     fresh = step == start
     tail = {k: jnp.where(fresh, 0, getattr(d, k)) for k in (
         "tail_updates", "tail_acted_plus", "tail_value_sum", "tail_value_n", "tail_added")}
@@ -436,7 +444,7 @@ def make_train(env, config: DeepConfig, network=None,
 
     params, opt = per_module(apply)(agent.params, updates, opt, agent.opt, hp.alpha, ready)
     d = agent.diag
-    on = agent.t - 1 >= config.tail_start  # act has counted this step already
+    on = agent.t - 1 >= hp.tail_start  # act has counted this step already
     diag = d.replace(updates=d.updates + ready.astype(jnp.int32),
                      tail_updates=d.tail_updates + (ready & on).astype(jnp.int32))
     return agent.replace(params=params, opt=opt, key=key,
@@ -469,13 +477,15 @@ def make_train(env, config: DeepConfig, network=None,
 
 def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.025,
                 alpha_minus=0.001, gamma=0.9, gamma_plus=0.99, gamma_minus=0.9,
-                epsilon=0.05, maze=0, behaviour="greedy", tau0=1.0, tau_k=0.1) -> DeepHParams:
+                epsilon=0.05, maze=0, behaviour="greedy", tau0=1.0, tau_k=0.1,
+                tail_start=NO_TAIL) -> DeepHParams:
   """Hyperparameters of one of the paper's methods, any batch shape (arrays broadcast);
   defaults are the paper's U-maze/T-maze settings (Section V.C). dqn and dmp fix their etas
   to +inf and (+inf, -inf). For SQL/DQN, alpha and gamma are its own; for the MaxPain
   methods alpha and gamma_plus are Q+'s, alpha_minus and gamma_minus Q-'s. maze: the maze
   index in an env of several. behaviour: a name in policies.BEHAVIOURS (or its index, any
-  batch shape); tau0, tau_k: the "boltzmann" reading's temperature schedule."""
+  batch shape); tau0, tau_k: the "boltzmann" reading's temperature schedule. tail_start: the
+  step the last-quarter counters begin at (a run's DeepConfig.tail_start; NO_TAIL: never)."""
   learner = learner_index(learner_of(method))
   given = {"eta": eta, "eta_plus": eta_plus, "eta_minus": eta_minus}
   for name, value in FIXED_ETAS.get(method, {}).items():  # keep the batch shape of what came
@@ -503,7 +513,8 @@ def hparams_for(method: str, eta=None, eta_plus=None, eta_minus=None, alpha=0.02
                      learner=jnp.full(shape, learner, jnp.int32),
                      maze=jnp.broadcast_to(jnp.asarray(maze, jnp.int32), shape),
                      behaviour=jnp.broadcast_to(jnp.asarray(behaviour, jnp.int32), shape),
-                     tau0=f32(tau0), tau_k=f32(tau_k))
+                     tau0=f32(tau0), tau_k=f32(tau_k),
+                     tail_start=jnp.broadcast_to(jnp.asarray(tail_start, jnp.int32), shape))
 
 
 def stack_hparams(hps: list[DeepHParams]) -> DeepHParams:

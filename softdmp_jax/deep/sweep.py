@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 from softdmp_jax import distributed, results
 from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
 from softdmp_jax.deep import replay as rb
-from softdmp_jax.deep.agent import (DeepHParams, hparams_for, make_train,
+from softdmp_jax.deep.agent import (NO_TAIL, DeepHParams, hparams_for, make_train,
                                    needs_separate_buffers, stack_hparams)
 from softdmp_jax.envs.base import Env
 from softdmp_jax.envs.maze_env import make_env
@@ -56,9 +56,10 @@ def build_env(spec: Spec, mazes=None):
 
 
 def grid_hparams(runs: tuple[Run, ...], seeds: int, defaults: AgentDefaults,
-                 maze: int = 0) -> DeepHParams:
+                 maze: int = 0, tail_start: int = NO_TAIL) -> DeepHParams:
   """The (run x seed) hyperparameters of a sweep; a run's own value wins over [learning]'s
-  (`defaults`). maze: the sweep's index in an env of several mazes."""
+  (`defaults`). maze: the sweep's index in an env of several mazes; tail_start: where the
+  last-quarter counters begin (DeepConfig.tail_start; NO_TAIL: never)."""
   def pick(run, key, default):
     return np.full(seeds, run.get(key, default), np.float32)
 
@@ -73,7 +74,8 @@ def grid_hparams(runs: tuple[Run, ...], seeds: int, defaults: AgentDefaults,
         gamma=pick(run, "gamma", d.gamma), gamma_plus=pick(run, "gamma", d.gamma_plus),
         gamma_minus=pick(run, "gamma_minus", d.gamma_minus),
         epsilon=pick(run, "epsilon", d.epsilon), maze=maze,
-        behaviour=run.get("behaviour", d.behaviour), tau0=d.tau0, tau_k=d.tau_k))
+        behaviour=run.get("behaviour", d.behaviour), tau0=d.tau0, tau_k=d.tau_k,
+        tail_start=tail_start))
   return stack_hparams(hps)
 
 
@@ -147,7 +149,7 @@ def build_grid(specs: list[Spec], layouts: list, log=print) -> Grid:
   for i, s in enumerate(specs):
     seeds, runs = s.seeds.count, s.runs
     seed_keys = sweep_seed_keys(s.seeds)
-    hps.append(grid_hparams(runs, seeds, s.defaults, maze=i))
+    hps.append(grid_hparams(runs, seeds, s.defaults, maze=i, tail_start=s.learner.tail_start))
     keys.append(jnp.tile(seed_keys, len(runs)))
     labels.append(np.repeat(s.labels, seeds))
     parts.append(slice(offset, offset + len(labels[-1])))

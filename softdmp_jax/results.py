@@ -48,6 +48,7 @@ def split_params(agents: dict) -> tuple[dict, dict]:
   params = {k: v for k, v in agents.items() if k.startswith(PARAMS_PREFIX)}
   return {k: v for k, v in agents.items() if k not in params}, params
 
+
 def params_rows(files) -> dict[int, int] | None:
   """{agent position: row} of a params.npz's leaves where it keeps only some agents
   (PARAMS_AGENTS), None where it keeps every agent in batch order."""

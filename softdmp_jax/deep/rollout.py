@@ -191,7 +191,10 @@ def report_rollouts(folder, spec: Spec, cfg: dict, steps: int, keep: bool = Fals
     paths.append(rollout_agent(folder, spec, pick["label"], pick["seed"], steps, fps=fps,
                                log=log, one_episode=True))
   if keep:
-    kept = results.keep_params(folder / "params.npz",
-                               [agent_index(spec, p["label"], p["seed"]) for p in picks])
+    try:
+      kept = results.keep_params(folder / "params.npz",
+                                 [agent_index(spec, p["label"], p["seed"]) for p in picks])
+    except ValueError as err:
+      raise RolloutError(str(err)) from None
     log(f"  {folder}/params.npz now keeps only agents {kept} (the report's)")
   return paths

@@ -185,8 +185,7 @@ def _cmd_rollout(args) -> int:
       if args.run is not None or args.out is not None:
         raise RolloutError("--report picks its agents and names their files: drop --run and "
                            "--out")
-      cfg = json.loads(where.read_text())
-      report_rollouts(args.folder, spec, cfg, args.steps, args.keep_params, args.fps)
+      report_rollouts(args.folder, spec, args.steps, args.keep_params, args.fps)
     elif args.run is None:
       raise RolloutError("name the agent with --run LABEL [--seed J], or use --report")
     else:

@@ -174,8 +174,8 @@ def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=Non
   return out
 
 
-def report_rollouts(folder, spec: Spec, cfg: dict, steps: int, keep: bool = False,
-                    fps: int = 10, log=print) -> list[pathlib.Path]:
+def report_rollouts(folder, spec: Spec, steps: int, keep: bool = False, fps: int = 10,
+                    log=print) -> list[pathlib.Path]:
   """Animate the agents a report shows (summaries.report_agents, from the folder's
   agents.npz): each one's first episode, at most `steps` control steps, into
   folder/rollouts/. keep: then rewrite params.npz to hold only those agents' parameters
@@ -183,8 +183,8 @@ def report_rollouts(folder, spec: Spec, cfg: dict, steps: int, keep: bool = Fals
   folder = pathlib.Path(folder)
   with np.load(folder / "agents.npz") as f:
     agents = {k: f[k] for k in f.files if k != "labels"}
-  per_run = summaries.split_runs(agents, spec.seeds.count, range(len(cfg["run"])))
-  picks = summaries.report_agents(summaries.per_seed_rows(cfg, per_run))
+  per_run = summaries.split_runs(agents, spec.seeds.count, range(len(spec.runs)))
+  picks = summaries.report_agents(summaries.per_seed_rows(spec.resolved, per_run))
   paths = []
   for pick in picks:
     log(f"  {pick['why']}: {pick['label']}, median seed {pick['seed']}")

@@ -111,7 +111,7 @@ def _cmd_redraw(args) -> int:
   from softdmp_jax.envs.layout import LayoutError
 
   try:
-    from softdmp_jax.analysis.report import redraw
+    from softdmp_jax.sweeps import redraw
 
     for folder in args.folder:
       redraw(folder, smooth=args.smooth)
@@ -134,28 +134,17 @@ def _cmd_merge(args) -> int:
   return 0
 
 
-def _saved_spec(cfg: dict, where: str):
-  """The Spec of a results folder's or checkpoint's saved config; one ConfigError where it
-  lacks a key the current code needs (written by an older version)."""
-  from softdmp_jax.config import ConfigError, build_spec
-
-  try:
-    return build_spec(cfg, where)
-  except KeyError as err:
-    raise ConfigError(f"{where}: lacks {err}, which this version needs (written by an "
-                      "older one)") from None
-
-
 def _cmd_inspect(args) -> int:
   from softdmp_jax.checkpoint import CheckpointError
   from softdmp_jax.envs.layout import LayoutError
 
   try:  # a ConfigError is a ValueError
+    from softdmp_jax.config import saved_spec
     from softdmp_jax.deep.inspect import inspect, saved_configs
 
     for folder in args.folder:
       where = f"{folder}/checkpoint/config.json"
-      inspect(folder, [_saved_spec(c, where) for c in saved_configs(folder)])
+      inspect(folder, [saved_spec(c, where) for c in saved_configs(folder)])
   except (FileNotFoundError, ValueError, LayoutError, CheckpointError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -166,7 +155,7 @@ def _cmd_rollout(args) -> int:
   import json
   import pathlib
 
-  from softdmp_jax.config import ConfigError
+  from softdmp_jax.config import ConfigError, saved_spec
   from softdmp_jax.envs.layout import LayoutError
 
   if args.steps < 1:
@@ -178,7 +167,7 @@ def _cmd_rollout(args) -> int:
     where = pathlib.Path(args.folder) / "config.json"
     if not where.is_file():
       raise RolloutError(f"{args.folder}: no config.json (not a results folder)")
-    spec = _saved_spec(json.loads(where.read_text()), str(where))
+    spec = saved_spec(json.loads(where.read_text()), str(where))
     if spec.kind != "maze_learning":
       raise RolloutError(f"{args.folder}: a {spec.kind} sweep; rollouts are of maze agents")
     if args.report:

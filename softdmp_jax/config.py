@@ -293,6 +293,32 @@ def load_spec(path: str | pathlib.Path, overrides: list[str] = (),
   return build_spec(load_config(path, overrides, methods), str(path))
 
 
+# Keys a maze sweep's saved config.json (a results folder's, a checkpoint's) may lack, having
+# been written before the key existed, each with the value every run without it had: such a
+# file reads as having that value, and merges with a run that states it.
+ABSENT_MEANS = {"env": {"solver": "newton", "solver_loop": "while", "ls_unroll": 0},
+                "learning": {"first_seed": 0, "keep_checkpoint": False,
+                             "updates_per_step": 1}}
+
+
+def completed(cfg: dict) -> dict:
+  """A saved maze sweep's resolved config with the ABSENT_MEANS keys it lacks filled in (any
+  other config as it is)."""
+  if cfg.get("experiment", {}).get("kind") != "maze_learning":
+    return cfg
+  return {**cfg, **{s: {**keys, **cfg.get(s, {})} for s, keys in ABSENT_MEANS.items()}}
+
+
+def saved_spec(cfg: dict, where: str) -> Spec:
+  """The Spec of a saved resolved config (a results folder's or checkpoint's config.json),
+  `completed` first; one ConfigError naming `where` if it lacks another key the code needs."""
+  try:
+    return build_spec(completed(cfg), where)
+  except KeyError as err:
+    raise ConfigError(f"{where}: lacks {err}, which this version needs (written by an "
+                      "older one)") from None
+
+
 def _find(path: str | pathlib.Path, near: pathlib.Path = SWEEP_DIR) -> pathlib.Path:
   """A sweep config's file: a path, or a name in `near` (with or without .toml) or sweeps/."""
   path = pathlib.Path(path)

@@ -29,8 +29,9 @@ import time
 import numpy as np
 
 from softdmp_jax import results
-from softdmp_jax.analysis.report import redraw
+from softdmp_jax.config import completed
 from softdmp_jax.results import EPISODE_FIELDS
+from softdmp_jax.sweeps import redraw
 
 # agents.npz's per-episode records, [agents, max_episodes]
 RECORD_FIELDS = tuple(k for k in EPISODE_FIELDS if k != "count")
@@ -66,15 +67,11 @@ def _load(folder: pathlib.Path) -> tuple[dict, dict, dict]:
   return cfg, manifest, agents
 
 
-# [learning] keys added after results were committed, with the value every run before them
-# had: a config written before the key counts as having it (not as a different program)
-ADDED_LATER = {"updates_per_step": 1}
-
-
 def _program(cfg: dict) -> dict:
-  """The config without its seed range: what two mergeable runs must share."""
-  learning = {k: v for k, v in {**ADDED_LATER, **cfg["learning"]}.items()
-              if k not in SEED_RANGE_KEYS}
+  """The config without its seed range: what two mergeable runs must share (a key the file
+  lacks counts as the value every run without it had: config.completed)."""
+  cfg = completed(cfg)
+  learning = {k: v for k, v in cfg["learning"].items() if k not in SEED_RANGE_KEYS}
   return {**cfg, "learning": learning}
 
 
@@ -224,7 +221,7 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
   order; with `seeds` (lo, hi), only the seeds lo..hi-1 of each (configurations run at 10
   seeds beside others at 5). Writes config.json, agents.npz (and params.npz where every part
   has one) and manifest.json naming the parts, then summary, claims and figures by
-  report.redraw. Raises MergeError naming the
+  sweeps.redraw. Raises MergeError naming the
   first reason it cannot."""
   t, started = time.perf_counter(), dt.datetime.now(dt.timezone.utc)
   out_dir = pathlib.Path(out_dir)

@@ -1,7 +1,8 @@
 """The typed form of a checked sweep config, which every stage after parsing takes.
 
-`config.load_spec` checks a TOML file and its `--set` overrides once and returns a `Spec`;
-`sweeps.prepare`, the trainers, `bench`, `inspect` and `rollout` read its fields and never the
+`config.load_spec` checks a TOML file and its `--set` overrides once and returns a `Spec`
+(`config.saved_spec` rebuilds one from a results folder's config.json); `sweeps.prepare`, the
+trainers, `bench`, `inspect`, `rollout` and the analysis package read its fields and never the
 dict. The settings the code runs on are the dataclasses of the modules
 that run them (`envs.maze_env.MazeOptions`, `deep.agent.DeepConfig`,
 `tabular.learning.TabularConfig`, an adapter's options), built once from the config and kept

@@ -7,7 +7,7 @@ each run once.
 - train: the learners, chunk by chunk (QVI in one call): `_run_qvi`,
   `_run_tabular_learning`, `deep.sweep.run_maze_learning`.
 - report: summaries and figures (softdmp_jax.analysis.report) into each `ResultsFolder`, then the
-  manifest once the run is complete.
+  manifest once the run is complete. `redraw` is this stage alone, from a folder's files.
 
 `execute(prepare(specs, "results"))` is what `softdmp sweep` runs; `run_sweep` and
 `run_maze_sweeps` are the same for one sweep and for several. Each also takes a resolved
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import json
 import pathlib
 import time
 from collections import defaultdict
@@ -28,13 +29,13 @@ from tqdm.auto import tqdm
 
 from softdmp_jax import results
 from softdmp_jax.analysis import report
-from softdmp_jax.config import ConfigError, build_spec, joint_problem
+from softdmp_jax.config import ConfigError, build_spec, completed, joint_problem
 from softdmp_jax.interrupts import sigterm_as_ctrl_c
 from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
 from softdmp_jax.policies import learner_of
 from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.results import ResultsFolder
-from softdmp_jax.spec import MDPSpec, Spec
+from softdmp_jax.spec import DEEP_KINDS, MDPSpec, Spec
 from softdmp_jax.tabular.learning import TabularHParams, make_train
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze, layout_grid_maze
 from softdmp_jax.tabular.qvi import greedy_steps_to_goal, q_value_iteration
@@ -169,7 +170,7 @@ def _report_deep(spec: Spec, task, folder: ResultsFolder, agents: dict, timing: 
   agents, params = results.split_params(agents)
   results.save_npz(folder / agents_name, **agents)
   results.save_npz(folder / params_name, **params)
-  best, figures = report.draw_report(spec.resolved, task.name, folder.path, agents,
+  best, figures = report.draw_report(spec, task.name, folder.path, agents,
                                      timing["steps_done"], interrupted, log)
   log(f"  wrote {folder.path}/ (summary.csv, "
       f"{', '.join([agents_name, params_name, *figures])})")
@@ -212,7 +213,7 @@ def _run_qvi(spec: Spec, mdp, out_dir, progress, log):
     # what acting greedily on each fixed point does from the start (the `greedy` reading)
     greedy = jax.jit(jax.vmap(lambda q: greedy_steps_to_goal(mdp, q, mdp.num_states)))
     steps = np.asarray(greedy(jnp.asarray(res.q)))
-  rows, figures = report.qvi_report(spec.resolved, mdp, out_dir, etas, res, steps)
+  rows, figures = report.qvi_report(spec, mdp, out_dir, etas, res, steps)
   if not all(r["converged"] for r in rows):
     log("  warning: some etas hit max_iters before tol; see summary.csv")
   log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, {', '.join(figures)})")
@@ -284,7 +285,7 @@ def _run_tabular_learning(spec: Spec, mdp, out_dir, progress, log):
     log(f"  {method}: {n} agents in {dt_group:.1f} s "
         f"({n * tcfg.n_steps / dt_group / 1e6:.2f} M agent-steps/s incl. compilation)")
 
-  report.tabular_report(spec.resolved, mdp.name, out_dir, per_run)
+  report.tabular_report(spec, mdp.name, out_dir, per_run)
   log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, learning_curves.png, groups/)")
   return {"agent_steps": steps_done, "learning_wall_s": round(t_learn, 3),
           "figures": ["learning_curves.png"]}
@@ -298,3 +299,42 @@ def _save_group(path, state, n, runs, seeds):
                    steps=cut(state.steps), q=cut(state.q), length=cut(rec.length),
                    ret=cut(rec.ret), success=cut(rec.success), count=cut(rec.count))
   return rec
+
+
+def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
+  """Redraw a maze sweep's summary.csv and figures from the files it wrote (config.json,
+  agents[.partial].npz, manifest[.partial].json), without training: to look again at a
+  finished or interrupted run, or with another moving-average window (`smooth`). The agents
+  and the manifest are left as they are. Returns the names of the files written."""
+  out_dir = pathlib.Path(out_dir)
+  for interrupted, stem in ((False, ""), (True, ".partial")):
+    agents_path, manifest_path = out_dir / f"agents{stem}.npz", out_dir / f"manifest{stem}.json"
+    if agents_path.is_file() and manifest_path.is_file():
+      break
+  else:
+    raise FileNotFoundError(f"{out_dir}: no agents.npz and manifest.json (nor their .partial "
+                            "versions): not the results folder of a maze sweep")
+  cfg_path = out_dir / "config.json"
+  if not cfg_path.is_file():
+    raise FileNotFoundError(f"{out_dir}: no config.json beside {agents_path.name}")
+  try:
+    cfg = json.loads(cfg_path.read_text())
+    steps_done = json.loads(manifest_path.read_text())["timing"]["steps_done"]
+  except (KeyError, TypeError, json.JSONDecodeError) as err:
+    raise ValueError(f"{out_dir}: {manifest_path.name} or config.json unreadable "
+                     f"({type(err).__name__}: {err})") from None
+  if not isinstance(cfg, dict) or cfg.get("experiment", {}).get("kind") not in DEEP_KINDS:
+    raise ValueError(f"{cfg_path}: not a deep learning sweep's config ({', '.join(DEEP_KINDS)})")
+  with np.load(agents_path) as f:
+    agents = {k: f[k] for k in f.files}
+  try:
+    spec = build_spec(completed(cfg), str(cfg_path))
+    if smooth is not None:
+      spec = dataclasses.replace(spec, smooth=smooth)
+    _, figures = report.draw_report(spec, report.task_name(spec), out_dir, agents, steps_done,
+                                    interrupted, log)
+  except KeyError as err:  # files of another version, or edited by hand
+    raise ValueError(f"{out_dir}: config.json or {agents_path.name} lacks {err}") from None
+  log(f"  redrew {out_dir}/ (summary.csv{', ' + ', '.join(figures) if figures else ''}) "
+      f"from {agents_path.name}")
+  return ["summary.csv", *figures]

@@ -8,6 +8,7 @@ Results folders are generated here in a temporary directory, never read from doc
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import pathlib
 import shutil
@@ -26,13 +27,23 @@ import pytest
 
 from softdmp_jax import results
 from softdmp_jax.analysis import report
-from softdmp_jax.config import load_config
+from softdmp_jax.config import build_spec, load_config, load_spec
 from softdmp_jax.policies import is_maxpain
+from softdmp_jax.spec import Run, Seeds, Spec
 
 
 def pytest_sessionfinish():
   if _OWN_CACHE:  # the cache this run made, not one the user set
     shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+def analysis_spec(runs: list[dict], max_episodes: int, seeds: int, first_seed: int = 0) -> Spec:
+  """The shipped tmaze sweep's Spec with other [[run]]s (as a config's dicts), record length
+  and seeds: the fields the analysis reads of a sweep, for tests that build its arrays."""
+  base = load_spec("tmaze")
+  return dataclasses.replace(base, runs=tuple(Run(**r) for r in runs),
+                             learner=dataclasses.replace(base.learner, max_episodes=max_episodes),
+                             seeds=Seeds(seeds, base.seeds.root, first_seed))
 
 
 def synthetic_agents(cfg: dict, rng: np.random.Generator) -> dict:
@@ -97,5 +108,6 @@ def tmaze_sweep(tmp_path_factory) -> pathlib.Path:
   steps = cfg["learning"]["n_steps"]
   results.save_json(folder / "manifest.json", {"timing": {"steps_done": steps}})
   results.save_npz(folder / "agents.npz", **agents)
-  report.draw_report(cfg, "tmaze", folder, agents, steps, False, log=lambda *_: None)
+  report.draw_report(build_spec(cfg), "tmaze", folder, agents, steps, False,
+                     log=lambda *_: None)
   return folder

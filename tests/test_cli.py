@@ -1,5 +1,6 @@
 """The command line: configs validated before anything runs, sweeps write complete results."""
 import csv
+import dataclasses
 import json
 import pathlib
 import shutil
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from softdmp_jax import cli
-from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config, load_spec
+from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config, load_spec, saved_spec
 
 
 @pytest.mark.parametrize("override, fragment", [
@@ -322,9 +323,10 @@ def test_redraw_rebuilds_a_sweep_from_its_files(tmaze_sweep, tmp_path, capsys):
   with np.load(done / "agents.npz") as f:
     agents = {k: f[k] for k in f.files}
   per_run = report.split_runs(agents, cfg["learning"]["seeds"], range(len(cfg["run"])))
-  rows, _ = report.summarize(cfg, per_run)
+  spec = saved_spec(cfg, "config.json")
+  rows, _ = report.summarize(spec, per_run)
   best = report.best_per_method(rows)
-  fig = report.success_figure(cfg, per_run, best, "t")
+  fig = report.success_figure(spec, per_run, best, "t")
   seeds = {(r["label"], int(r["seed"])): float(r["success_own_last_quarter"])
            for r in csv.DictReader(open(done / "seeds.csv"))}
   assert len(fig.axes) == len(best)
@@ -376,9 +378,30 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
   assert "conv_features" in out and "goal_reach" in out and "[[run]]" in out and "extends" in out
 
 
+def test_a_saved_config_without_the_keys_added_since_reads_as_their_earlier_value():
+  """A results folder's config.json written before a key existed (config.ABSENT_MEANS) builds
+  the Spec of one that states the value every run without it had; a saved config lacking
+  any other key is one ConfigError naming the file and the key."""
+  from softdmp_jax.config import ABSENT_MEANS
+
+  cfg = load_config("umaze_fast_grid", ["env.solver='newton'", "env.solver_loop='while'",
+                                        "env.ls_unroll=0", "learning.updates_per_step=1"])
+  stated = saved_spec(cfg, "config.json")
+  old = {**cfg, **{s: {k: v for k, v in cfg[s].items() if k not in keys}
+                   for s, keys in ABSENT_MEANS.items()}}
+  assert "solver" not in old["env"] and "first_seed" not in old["learning"]
+  read = saved_spec(old, "config.json")
+  assert (read.env, read.learner, read.seeds, read.checkpoints) == (
+      stated.env, stated.learner, stated.seeds, stated.checkpoints)
+  del old["learning"]["n_steps"]
+  with pytest.raises(ConfigError, match=r"saved/config.json: lacks 'n_steps'"):
+    saved_spec(old, "saved/config.json")
+
+
 def test_each_agent_is_judged_on_its_own_last_quarter():
   """own_last_quarter averages the last quarter (at least one) of each agent's own recorded
   episodes, min(count, cap) of them; seeds.csv gives every agent's row, with its seed."""
+  from conftest import analysis_spec
   from softdmp_jax.analysis.summaries import own_last_quarter, past_record_warning, per_seed_rows
 
   success = np.array([[0, 0, 0, 0, 1, 1, 1, 1],    # 8 recorded: the last 2
@@ -391,24 +414,25 @@ def test_each_agent_is_judged_on_its_own_last_quarter():
   per_run = {0: {"success": success, "count": count, "length": ones * 10,
                  "collisions": ones, "updates": np.array([[5, 0], [5, 0], [0, 0]]),
                  "replay_added": np.array([[9, 0], [9, 0], [9, 0]])}}
-  cfg = {"learning": {"max_episodes": 8, "first_seed": 4},
-         "run": [{"label": "SQL 0", "method": "sql", "eta": 0.0}]}
-  rows = per_seed_rows(cfg, per_run)
+  runs = [{"label": "SQL 0", "method": "sql", "eta": 0.0}]
+  spec = analysis_spec(runs, max_episodes=8, seeds=3, first_seed=4)
+  rows = per_seed_rows(spec, per_run)
   assert [r["seed"] for r in rows] == [4, 5, 6]
   assert [r["reached_min_success"] for r in rows] == [True, True, False]
   assert [r["untrained_module"] for r in rows] == [False, False, True]
   assert [r["episodes_recorded"] for r in rows] == [8, 3, 8]
   # the third agent's last quarter is over its first 8 of 20 episodes: said, not silent
-  warning = past_record_warning(cfg, per_run)
+  warning = past_record_warning(spec, per_run)
   assert warning.startswith("1 agent finished more episodes than learning.max_episodes = 8")
   assert "(SQL 0: 1)" in warning and "up to 20 finished" in warning
-  assert past_record_warning({**cfg, "learning": {"max_episodes": 20}}, per_run) is None
+  assert past_record_warning(analysis_spec(runs, max_episodes=20, seeds=3), per_run) is None
 
 
 def test_a_curve_still_rising_in_its_last_quarter_is_flagged():
   """own_last_quarter_rise: an agent's last eighth of its own episodes against its seventh;
   summary.csv flags a configuration whose seeds' rise has an interval above 0."""
   from softdmp_jax.analysis.summaries import diagnostics, own_last_quarter_rise
+  from softdmp_jax.spec import Run
 
   success = np.zeros((3, 16))
   success[0, 14:16] = 1.0                # 16 recorded: episodes 12-13 against 14-15
@@ -424,7 +448,7 @@ def test_a_curve_still_rising_in_its_last_quarter_is_flagged():
          "replay_added": np.ones((n, 2)), "updates": np.ones((n, 2), int),
          "value_sum": np.zeros((n, 2, 2)), "value_n": np.ones((n, 2))}
     ones = np.ones_like(success)
-    return diagnostics({"method": "sql"}, d, ones, ones, 16, slice(12, 16))
+    return diagnostics(Run("SQL 0", "sql", eta=0.0), d, ones, ones, 16, slice(12, 16))
 
   rising = np.zeros((10, 16))
   rising[:, 14:] = 1.0
@@ -677,10 +701,11 @@ def test_claims_name_the_methods_a_sweep_left_out(tmaze_sweep):
   with np.load(committed / "agents.npz") as f:
     agents = {k: f[k] for k in f.files if k != "labels"}
   keep = [i for i, r in enumerate(cfg["run"]) if r["method"] in ("dmp", "softdmp_one")]
-  cfg = {**cfg, "run": [cfg["run"][i] for i in keep]}
+  full = saved_spec(cfg, "config.json")
+  spec = dataclasses.replace(full, runs=tuple(full.runs[i] for i in keep))
   per_run = report.split_runs(agents, seeds, keep)
-  rows, _ = report.summarize(cfg, per_run)
-  verdicts = {r["claim"]: r for r in report.claims(cfg, per_run, rows, "tmaze")
+  rows, _ = report.summarize(spec, per_run)
+  verdicts = {r["claim"]: r for r in report.claims(spec, per_run, rows, "tmaze")
               if r["comparison"] == "VERDICT"}
   assert verdicts[1]["evidence"].startswith("provisional: dqn, sql, softdmp_sep not in this sweep")
   # nothing to compare for claim 2: it names what is missing, not "0 seeds"
@@ -690,10 +715,10 @@ def test_claims_name_the_methods_a_sweep_left_out(tmaze_sweep):
   runs = json.loads((committed / "config.json").read_text())["run"]
   paper_eta = [i for i, r in enumerate(runs)
                if r["method"] == "softdmp_one" and r["eta_plus"] == 10.0]  # the paper's T-maze
-  cfg1 = {**cfg, "run": [runs[i] for i in paper_eta]}
+  spec1 = dataclasses.replace(full, runs=tuple(full.runs[i] for i in paper_eta))
   per_run1 = report.split_runs(agents, seeds, paper_eta)
-  rows1, _ = report.summarize(cfg1, per_run1)
-  best_eta = [r for r in report.claims(cfg1, per_run1, rows1, "tmaze")
+  rows1, _ = report.summarize(spec1, per_run1)
+  best_eta = [r for r in report.claims(spec1, per_run1, rows1, "tmaze")
               if r["claim"] == 3 and r["comparison"] == "VERDICT"]
   assert len(best_eta) == 1 and best_eta[0]["outcome"] == "no data"
   assert "the only eta of this method" in best_eta[0]["detail"]
@@ -704,6 +729,7 @@ def test_claims_compare_two_configurations_over_the_episodes_both_have():
   later ones: two configurations with the same per-episode record, one with twice the
   episodes, tie on both metrics over the episodes both have. A run stopped before its budget
   gets provisional verdicts that say where it stopped."""
+  from conftest import analysis_spec
   from softdmp_jax.analysis import report
 
   seeds, cap = 10, 200
@@ -713,23 +739,22 @@ def test_claims_compare_two_configurations_over_the_episodes_both_have():
     return {"length": falling * 3, "collisions": falling, "ret": -falling,
             "success": np.zeros((seeds, cap)), "bumps": falling,
             "count": np.full(seeds, count)}
-  cfg = {"learning": {"max_episodes": cap, "seeds": seeds},
-         "run": [{"label": "SQL 0", "method": "sql", "eta": 0.0},
-                 {"label": "DQN", "method": "dqn", "eta": float("inf")}]}
+  spec = analysis_spec([{"label": "SQL 0", "method": "sql", "eta": 0.0},
+                        {"label": "DQN", "method": "dqn", "eta": float("inf")}], cap, seeds)
   per_run = {0: agents(200), 1: agents(100)}  # SQL 0 finished twice DQN's episodes
-  rows, _ = report.summarize(cfg, per_run)
+  rows, _ = report.summarize(spec, per_run)
   assert rows[0]["collisions_mean"] < 0.7 * rows[1]["collisions_mean"]  # each over its own
-  vs_dqn = [r for r in report.claims(cfg, per_run, rows, "umaze")
+  vs_dqn = [r for r in report.claims(spec, per_run, rows, "umaze")
             if r["comparison"] in ("sql best vs dqn", "sql eta=0 vs dqn")]
   assert len(vs_dqn) == 3
   assert all(r["episodes"] == 100 and r["outcome"] == "tie" for r in vs_dqn)
   # a run stopped before its budget is judged on agents that are not the trained ones
-  stopped = [r["evidence"] for r in report.claims(cfg, per_run, rows, "umaze",
+  stopped = [r["evidence"] for r in report.claims(spec, per_run, rows, "umaze",
                                                   stopped="interrupted at step 5 of 10")
              if r["comparison"] == "VERDICT" and r["outcome"] != "no data"]
   assert stopped and all(e.startswith("provisional: ") and "interrupted at step 5 of 10" in e
                          for e in stopped)
-  assert not any("interrupted" in r["evidence"] for r in report.claims(cfg, per_run, rows, "umaze")
+  assert not any("interrupted" in r["evidence"] for r in report.claims(spec, per_run, rows, "umaze")
                  if r["comparison"] == "VERDICT")
 
 
@@ -737,6 +762,7 @@ def test_claims_judge_learning_by_each_agents_own_last_quarter():
   """Whether a best method learnt the task (the 80% criterion behind `final`) is read over each
   agent's own last quarter, summary.csv's success_own_last_quarter, not over the episodes every
   seed has: one seed that finishes few episodes does not pull the window back to the start."""
+  from conftest import analysis_spec
   from softdmp_jax.analysis import report
 
   seeds, cap = 10, 200
@@ -746,12 +772,11 @@ def test_claims_judge_learning_by_each_agents_own_last_quarter():
   d = {"length": np.full((seeds, cap), 50.0), "collisions": np.ones((seeds, cap)),
        "ret": np.zeros((seeds, cap)), "success": learnt, "bumps": np.ones((seeds, cap)),
        "count": count}
-  cfg = {"learning": {"max_episodes": cap, "seeds": seeds},
-         "run": [{"label": "SQL 0", "method": "sql", "eta": 0.0},
-                 {"label": "DQN", "method": "dqn", "eta": float("inf")}]}
+  spec = analysis_spec([{"label": "SQL 0", "method": "sql", "eta": 0.0},
+                        {"label": "DQN", "method": "dqn", "eta": float("inf")}], cap, seeds)
   def verdict(per_run):
-    rows, _ = report.summarize(cfg, per_run)
-    return next(r for r in report.claims(cfg, per_run, rows, "umaze")
+    rows, _ = report.summarize(spec, per_run)
+    return next(r for r in report.claims(spec, per_run, rows, "umaze")
                 if r["claim"] == 4 and r["comparison"] == "VERDICT")["evidence"]
   assert "success" not in verdict({0: d, 1: d})  # 9 of 10 agents end at 1.0: mean 0.9
   forgot = {**d, "success": 1.0 - learnt, "count": np.full(seeds, cap)}  # lost it at 100

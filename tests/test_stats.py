@@ -79,7 +79,7 @@ def test_a_success_interval_stays_within_0_and_1():
   from conftest import synthetic_agents
   from softdmp_jax.analysis import report
   from softdmp_jax.analysis.summaries import own_last_quarter
-  from softdmp_jax.config import load_config
+  from softdmp_jax.config import build_spec, load_config
 
   cfg = load_config("tmaze", ["learning.max_episodes=40", "learning.seeds=5"])
   agents = synthetic_agents(cfg, np.random.default_rng(0))
@@ -90,7 +90,7 @@ def test_a_success_interval_stays_within_0_and_1():
   d["success"][4, 30:34] = False  # seed 4: 6 of its last 10 episodes
   own = own_last_quarter(d["success"], d["count"], 40)
   assert mean_ci(own)[1] > 1.0
-  rows, _ = report.summarize(cfg, per_run)
+  rows, _ = report.summarize(build_spec(cfg), per_run)
   lo, hi = (float(x) for x in rows[0]["success_own_ci95"].strip("[]").split(","))
   assert 0.0 <= lo < hi == 1.0
 
@@ -103,7 +103,7 @@ def test_mechanism_readings_per_seed(tmaze_sweep, tmp_path):
   import shutil
 
   from softdmp_jax import results
-  from softdmp_jax.analysis.report import redraw
+  from softdmp_jax.sweeps import redraw
 
   rows = list(csv.DictReader(open(tmaze_sweep / "seeds.csv")))
   agents = np.load(tmaze_sweep / "agents.npz")

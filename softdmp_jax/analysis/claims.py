@@ -9,6 +9,7 @@ from softdmp_jax.analysis.stats import compare, holm, outcome
 from softdmp_jax.analysis.summaries import (MIN_SEEDS, MIN_SUCCESS, best_per_method,
                                             own_last_quarter, plotted_episodes, seed_mean)
 from softdmp_jax.policies import FIXED_ETAS, METHODS
+from softdmp_jax.spec import Spec
 
 # Root seeds the exploratory runs (probes, tuning) used: a verdict on their seeds is not on
 # held-out ones, so it is provisional (the pre-registered grids use another root seed).
@@ -36,7 +37,7 @@ def _verdict(outcomes: list[str], need: int | None = None) -> str:
   return "mixed" if better and worse else "inconclusive"
 
 
-def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
+def claims(spec: Spec, per_run: dict, rows: list[dict], maze: str,
            stopped: str | None = None) -> list[dict]:
   """A verdict for each of the paper's Fig 7 claims on one maze, from per-seed averages over
   learning, with every comparison it rests on: the mean difference paired by seed over the
@@ -55,17 +56,17 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
   success_still_rising), an agent with a module that never trained, a best method below
   MIN_SUCCESS success over each agent's own last quarter of episodes, or a run that stopped
   before its budget (`stopped` says where, "interrupted at step 32000 of 60000")."""
-  cap = cfg["learning"]["max_episodes"]
+  cap = spec.learner.max_episodes
   episodes_of, common_of, success_of = {}, {}, {}
-  for i, run in enumerate(cfg["run"]):
+  for i, label in enumerate(spec.labels):
     d = per_run[i]
     common, _ = plotted_episodes(d["count"], cap)
-    episodes_of[run["label"]] = {field: d[field].astype(np.float64) for field in METRICS}
-    common_of[run["label"]] = common
+    episodes_of[label] = {field: d[field].astype(np.float64) for field in METRICS}
+    common_of[label] = common
     # whether the agents learnt the task is read where each ended, its own last quarter (the
     # 80% criterion's reading, summary.csv's success_own_last_quarter), not over the episodes
     # every seed has: a seed that finishes few episodes would put that window early in the run
-    success_of[run["label"]] = seed_mean(own_last_quarter(d["success"], d["count"], cap))
+    success_of[label] = seed_mean(own_last_quarter(d["success"], d["count"], cap))
 
   def per_seed(label, metric, n):
     x = episodes_of[label][metric]
@@ -110,7 +111,7 @@ def claims(cfg: dict, per_run: dict, rows: list[dict], maze: str,
     seeds = min((by_label[x]["seeds"] for x in labels), default=0)
     if seeds < MIN_SEEDS:
       notes.append(f"{seeds} seeds (< {MIN_SEEDS})")
-    root = cfg["learning"].get("seed", 0)
+    root = spec.seeds.root
     if root in PROBE_ROOT_SEEDS:
       notes.append(f"root seed {root}, the probes' (not held out)")
     rising = sorted(x for x in labels if by_label[x].get("success_still_rising"))

@@ -2,14 +2,13 @@
 (Fig 3) and the deep agents (Fig 7) alike.
 
 Training writes its records (`arrays.npz`, `agents.npz`: `results.AGENT_FIELDS`); everything
-here reads them and writes `summary.csv`, `seeds.csv`, `claims.csv` and the figures, so a
-finished or interrupted run can be redrawn without training (`redraw`, `softdmp redraw`).
+here reads them, with the sweep's typed `Spec`, and writes `summary.csv`, `seeds.csv`,
+`claims.csv` and the figures, so a finished or interrupted run can be redrawn without training
+(`sweeps.redraw`, `softdmp redraw`).
 """
 from __future__ import annotations
 
-import json
 import math
-import pathlib
 
 import numpy as np
 
@@ -19,53 +18,52 @@ from softdmp_jax.analysis.summaries import (MIN_SUCCESS, best_per_method, eta_te
                                             own_last_quarter, past_record_warning,
                                             per_seed_rows, plotted_episodes, split_runs,
                                             summarize)
-from softdmp_jax.spec import DEEP_KINDS
 from softdmp_jax.envs.layout import load_layout
 from softdmp_jax.results import DIAG_FIELDS, EPISODE_FIELDS
+from softdmp_jax.spec import Spec
 
 
-def task_name(cfg: dict) -> str:
+def task_name(spec: Spec) -> str:
   """What a deep sweep trained on, as its report names it: the maze layout's name, or the
   adapter's env name."""
-  if cfg["experiment"]["kind"] == "env_learning":
-    return cfg["env"]["name"]
-  return load_layout(cfg["env"]["maze"]).name
+  if spec.kind == "env_learning":
+    return spec.env.name
+  return load_layout(spec.maze).name
 
 
-def draw_report(cfg, task: str, out_dir, agents, steps_done, interrupted,
+def draw_report(spec: Spec, task: str, out_dir, agents, steps_done, interrupted,
                 log=print) -> tuple[list, list]:
   """summary.csv, claims.csv (the paper's claims: `claims`) and the figures of one deep sweep on
   `task` (`task_name`); returns (best rows, names of the files besides summary.csv). `log`
   gets a warning where some agent finished more episodes than the record keeps
   (`past_record_warning`)."""
-  learning, seeds = cfg["learning"], cfg["learning"]["seeds"]
+  seeds = spec.seeds.count
   # files written before the diagnostics lack them: their summary keeps its old columns
   fields = [k for k in EPISODE_FIELDS + DIAG_FIELDS + ("replay_added",) if k in agents]
-  per_run = split_runs({k: agents[k] for k in fields}, seeds, range(len(cfg["run"])))
-  if warning := past_record_warning(cfg, per_run):
+  per_run = split_runs({k: agents[k] for k in fields}, seeds, range(len(spec.runs)))
+  if warning := past_record_warning(spec, per_run):
     log(f"  warning: {warning}")
-  rows, curves = summarize(cfg, per_run)
+  rows, curves = summarize(spec, per_run)
   results.save_csv(out_dir / "summary.csv", rows)
-  seed_rows = per_seed_rows(cfg, per_run)
+  seed_rows = per_seed_rows(spec, per_run)
   results.save_csv(out_dir / "seeds.csv", seed_rows)
-  stopped = f"at step {steps_done} of {learning['n_steps']}" if interrupted else ""
-  verdicts = claims(cfg, per_run, rows, task,
-                    stopped=stopped and f"interrupted {stopped}")
+  stopped = f"at step {steps_done} of {spec.learner.n_steps}" if interrupted else ""
+  verdicts = claims(spec, per_run, rows, task, stopped=stopped and f"interrupted {stopped}")
   if verdicts:
     results.save_csv(out_dir / "claims.csv", verdicts)
   best = best_per_method(rows)
-  name = cfg["experiment"]["name"]
+  name = spec.name
   status = f"INTERRUPTED {stopped}; " if stopped else ""
   # a shipped sweep is named after its maze; a user's may train another name on it
   where = name if name == task else f"{name} ({task})"
-  robots = learning.get("robots", 1)  # a config without the key has one robot per agent
+  robots = spec.learner.robots
   per_agent = f"{robots} robots per agent, " if robots > 1 else ""
   title = (f"{status}{per_agent}{seeds} seeds (mean, band ±1 std; moving average "
-           f"{learning['smooth']})")
+           f"{spec.smooth})")
   figures = []
   if best:
     fig = plots.learning_curves({plots.method_label(r): curves[r["label"]] for r in best},
-                                learning["smooth"], f"{where}: best eta per method, {title}")
+                                spec.smooth, f"{where}: best eta per method, {title}")
     results.save_figure(out_dir / "learning_curves.png", fig)
     plots.plt.close(fig)
     with_seeds = [{**r, "seed_points": tuple(curves[r["label"]][k].mean(1) for k in
@@ -78,7 +76,7 @@ def draw_report(cfg, task: str, out_dir, agents, steps_done, interrupted,
     plots.plt.close(fig)
     figures = ["learning_curves.png", "scatter.png"]
     if "success" in agents:
-      fig = success_figure(cfg, per_run, best, f"{where}: {status}goal reached per seed "
+      fig = success_figure(spec, per_run, best, f"{where}: {status}goal reached per seed "
                            f"(dashed: the {MIN_SUCCESS:.0%} criterion)")
       results.save_figure(out_dir / "success.png", fig)
       plots.plt.close(fig)
@@ -92,10 +90,10 @@ def draw_report(cfg, task: str, out_dir, agents, steps_done, interrupted,
   return best, ["seeds.csv", *figures] + (["claims.csv"] if verdicts else [])
 
 
-def success_figure(cfg, per_run, best, title: str):
+def success_figure(spec: Spec, per_run, best, title: str):
   """plots.success_curves of the best configuration per method: every seed's own episodes,
   its last-quarter success in the legend (`own_last_quarter`, as seeds.csv has it)."""
-  cap, index = cfg["learning"]["max_episodes"], {r["label"]: i for i, r in enumerate(cfg["run"])}
+  cap, index = spec.learner.max_episodes, {label: i for i, label in enumerate(spec.labels)}
   panels, finals = {}, {}
   for r in best:
     d = per_run[index[r["label"]]]
@@ -104,62 +102,25 @@ def success_figure(cfg, per_run, best, title: str):
                      for j, c in enumerate(d["count"])]
     finals[label] = own_last_quarter(d["success"], d["count"], cap).tolist()
   episodes = min((len(s) for p in panels.values() for s in p), default=0)
-  window = max(cfg["learning"]["smooth"], episodes // 20, 1)
-  return plots.success_curves(panels, finals, window, MIN_SUCCESS, title,
-                              cfg["learning"].get("first_seed", 0))
+  window = max(spec.smooth, episodes // 20, 1)
+  return plots.success_curves(panels, finals, window, MIN_SUCCESS, title, spec.seeds.first)
 
 
-def redraw(out_dir, smooth: int | None = None, log=print) -> list[str]:
-  """Redraw a maze sweep's summary.csv and figures from the files it wrote (config.json,
-  agents[.partial].npz, manifest[.partial].json), without training: to look again at a
-  finished or interrupted run, or with another moving-average window (`smooth`). The agents
-  and the manifest are left as they are. Returns the names of the files written."""
-  out_dir = pathlib.Path(out_dir)
-  for interrupted, stem in ((False, ""), (True, ".partial")):
-    agents_path, manifest_path = out_dir / f"agents{stem}.npz", out_dir / f"manifest{stem}.json"
-    if agents_path.is_file() and manifest_path.is_file():
-      break
-  else:
-    raise FileNotFoundError(f"{out_dir}: no agents.npz and manifest.json (nor their .partial "
-                            "versions): not the results folder of a maze sweep")
-  cfg_path = out_dir / "config.json"
-  if not cfg_path.is_file():
-    raise FileNotFoundError(f"{out_dir}: no config.json beside {agents_path.name}")
-  try:
-    cfg = json.loads(cfg_path.read_text())
-    steps_done = json.loads(manifest_path.read_text())["timing"]["steps_done"]
-  except (KeyError, TypeError, json.JSONDecodeError) as err:
-    raise ValueError(f"{out_dir}: {manifest_path.name} or config.json unreadable "
-                     f"({type(err).__name__}: {err})") from None
-  if not isinstance(cfg, dict) or cfg.get("experiment", {}).get("kind") not in DEEP_KINDS:
-    raise ValueError(f"{cfg_path}: not a deep learning sweep's config ({', '.join(DEEP_KINDS)})")
-  if smooth is not None:
-    cfg = {**cfg, "learning": {**cfg.get("learning", {}), "smooth": smooth}}
-  with np.load(agents_path) as f:
-    agents = {k: f[k] for k in f.files}
-  try:
-    _, figures = draw_report(cfg, task_name(cfg), out_dir, agents, steps_done, interrupted, log)
-  except KeyError as err:  # files of another version, or edited by hand
-    raise ValueError(f"{out_dir}: config.json or {agents_path.name} lacks {err}") from None
-  log(f"  redrew {out_dir}/ (summary.csv{', ' + ', '.join(figures) if figures else ''}) "
-      f"from {agents_path.name}")
-  return ["summary.csv", *figures]
-
-
-def tabular_report(cfg: dict, name: str, out_dir, per_run: dict) -> None:
+def tabular_report(spec: Spec, name: str, out_dir, per_run: dict) -> None:
   """summary.csv, arrays.npz and learning_curves.png of a tabular learning sweep (Fig 3).
   per_run: {run index: {"length", "ret", "success", "count"}, each [seeds, ...]}."""
-  learning = cfg["learning"]
-  seeds = learning["seeds"]
+  seeds = spec.seeds.count
+  # every method's TabularConfig is built from the one [learning] section: one record length
+  cap = next(iter(spec.learner.values())).max_episodes
   rows, curves = [], {}
-  for i, run in enumerate(cfg["run"]):
+  for i, run in enumerate(spec.runs):
     d = per_run[i]
-    common, tail = plotted_episodes(d["count"], learning["max_episodes"])
+    common, tail = plotted_episodes(d["count"], cap)
     lengths, rets, succ = d["length"][:, :common], d["ret"][:, :common], d["success"][:, :common]
-    curves[run["label"]] = {"step length": lengths, "reward": rets}
+    curves[run.label] = {"step length": lengths, "reward": rets}
     nan = math.nan
     rows.append({
-        "label": run["label"], "method": run["method"], "eta": eta_text(run), "seeds": seeds,
+        "label": run.label, "method": run.method, "eta": eta_text(run), "seeds": seeds,
         "episodes_mean": float(d["count"].mean()), "episodes_plotted": common,
         "step_length_mean": float(lengths.mean()) if common else nan,
         "reward_mean": float(rets.mean()) if common else nan,
@@ -171,36 +132,36 @@ def tabular_report(cfg: dict, name: str, out_dir, per_run: dict) -> None:
   results.save_csv(out_dir / "summary.csv", rows)
   results.save_npz(out_dir / "arrays.npz", **{
       f"run{i}_{k}": v for i, d in per_run.items() for k, v in d.items()})
-  fig = plots.learning_curves(curves, learning["smooth"],
+  fig = plots.learning_curves(curves, spec.smooth,
                               f"{name}: tabular learning, {seeds} seeds "
-                              f"(moving average {learning['smooth']}, band ±1 std)")
+                              f"(moving average {spec.smooth}, band ±1 std)")
   results.save_figure(out_dir / "learning_curves.png", fig)
   plots.plt.close(fig)
 
 
-def qvi_report(cfg: dict, mdp, out_dir, etas: np.ndarray, res, greedy_steps=None
+def qvi_report(spec: Spec, mdp, out_dir, etas: np.ndarray, res, greedy_steps=None
                ) -> tuple[list[dict], list[str]]:
   """arrays.npz, summary.csv and the figures of a QVI sweep (Figs 1, 2, 5): the chain's
   values per eta, or the grid's values and two-end policies at the extreme etas.
   greedy_steps: per eta, the steps the greedy policy on Q*_eta takes from the start to the
   goal (-1: never; tabular.qvi.greedy_steps_to_goal), a summary column where given. Returns
   (summary rows, figure names)."""
-  c = cfg["qvi"]
+  c = spec.qvi
   results.save_npz(out_dir / "arrays.npz", eta=etas, q=res.q, v=res.v,
                    iterations=res.iterations, residual=res.residual,
                    cells=np.asarray(mdp.cells), absorbing=np.asarray(mdp.absorbing))
   start = int(mdp.start)
-  rows = [{"eta": plots.eta_label(float(e)), "gamma": c["gamma"],
+  rows = [{"eta": plots.eta_label(float(e)), "gamma": c.gamma,
            "iterations": int(res.iterations[i]),
-           "residual": float(res.residual[i]), "converged": bool(res.residual[i] <= c["tol"]),
+           "residual": float(res.residual[i]), "converged": bool(res.residual[i] <= c.tol),
            "v_min": float(res.v[i].min()), "v_mean": float(res.v[i].mean()),
            "v_max": float(res.v[i].max()), "v_start": float(res.v[i][start]),
            **({} if greedy_steps is None else {"greedy_steps_to_goal": int(greedy_steps[i])})}
           for i, e in enumerate(etas)]
   results.save_csv(out_dir / "summary.csv", rows)
   figures = []
-  if cfg["mdp"]["kind"] == "chain":
-    fig = plots.chain_values(etas, res.v, f"{mdp.name}: V* of soft QVI (gamma={c['gamma']})")
+  if spec.mdp.kind == "chain":
+    fig = plots.chain_values(etas, res.v, f"{mdp.name}: V* of soft QVI (gamma={c.gamma})")
     figures.append(("chain_values.png", fig))
   else:
     lo, hi = int(np.argmin(etas)), int(np.argmax(etas))
@@ -208,7 +169,7 @@ def qvi_report(cfg: dict, mdp, out_dir, etas: np.ndarray, res, greedy_steps=None
         f"eta={plots.eta_label(float(etas[i]))}")
     fig = plots.grid_values(mdp, {f'"{name(hi)}" operator': res.v[hi],
                                   f'"{name(lo)}" operator': res.v[lo]},
-                            f"{mdp.name}: V* (gamma={c['gamma']})")
+                            f"{mdp.name}: V* (gamma={c.gamma})")
     figures.append(("grid_values.png", fig))
     q_hi, q_lo = res.q[hi], res.q[lo]
     panels = {f"(a) argmax Q^{name(hi)}": plots.tied_actions(q_hi, True),

@@ -10,6 +10,7 @@ import numpy as np
 from softdmp_jax import plots
 from softdmp_jax.analysis.stats import mean_ci
 from softdmp_jax.policies import REPORT_ORDER, is_maxpain, method_info
+from softdmp_jax.spec import Run, Spec
 
 
 # what a verdict needs before it counts, and the issue's criterion of an agent that learnt
@@ -17,11 +18,11 @@ from softdmp_jax.policies import REPORT_ORDER, is_maxpain, method_info
 MIN_SEEDS, MIN_SUCCESS = 10, 0.8
 
 
-def eta_text(run: dict) -> str:
+def eta_text(run: Run) -> str:
   """A run's etas as the tables print them: "eta" for SQL/DQN, "(eta+, eta-)" otherwise."""
-  if not is_maxpain(run["method"]):
-    return plots.eta_label(run["eta"])
-  return f"({plots.eta_label(run['eta_plus'])}, {plots.eta_label(run['eta_minus'])})"
+  if not is_maxpain(run.method):
+    return plots.eta_label(run.eta)
+  return f"({plots.eta_label(run.eta_plus)}, {plots.eta_label(run.eta_minus)})"
 
 
 def plotted_episodes(count: np.ndarray, cap: int) -> tuple[int, slice]:
@@ -71,38 +72,38 @@ def split_runs(agents: dict, seeds: int, runs) -> dict[int, dict]:
           for j, i in enumerate(runs)}
 
 
-def past_record_warning(cfg, per_run) -> str | None:
+def past_record_warning(spec: Spec, per_run) -> str | None:
   """A warning naming the configurations with agents that finished more episodes than the
   record keeps (`learning.max_episodes`), or None. Their own last quarter and its rise
   (seeds.csv, summary.csv) are those of the recorded episodes, the first max_episodes, so they
   do not say where the agent ended."""
-  cap = cfg["learning"]["max_episodes"]
-  past = {run["label"]: int((per_run[i]["count"] > cap).sum()) for i, run in enumerate(cfg["run"])}
+  cap = spec.learner.max_episodes
+  past = {label: int((per_run[i]["count"] > cap).sum()) for i, label in enumerate(spec.labels)}
   past = {k: n for k, n in past.items() if n}
   if not past:
     return None
-  most = max(int(per_run[i]["count"].max()) for i in range(len(cfg["run"])))
+  most = max(int(per_run[i]["count"].max()) for i in range(len(spec.runs)))
   which, n = "; ".join(f"{k}: {n}" for k, n in past.items()), sum(past.values())
   return (f"{n} agent{'s' * (n > 1)} finished more episodes than learning.max_episodes = "
           f"{cap} records ({which}); their own last quarter is over their first {cap} "
           f"episodes, not their last (up to {most} finished: raise learning.max_episodes)")
 
 
-def per_seed_rows(cfg, per_run) -> list[dict]:
+def per_seed_rows(spec: Spec, per_run) -> list[dict]:
   """One row per agent (seeds.csv): its seed, episodes, and its own last quarter's success,
   step length and collisions (`own_last_quarter`), beside what its modules trained on, so
   that a configuration's mean can be read back to the agents it averages."""
-  cap, first = cfg["learning"]["max_episodes"], cfg["learning"].get("first_seed", 0)
+  cap, first = spec.learner.max_episodes, spec.seeds.first
   rows = []
-  for i, run in enumerate(cfg["run"]):
+  for i, run in enumerate(spec.runs):
     d = per_run[i]
     own = {k: own_last_quarter(d[k], d["count"], cap)
            for k in ("success", "length", "collisions")}
     rise = own_last_quarter_rise(d["success"], d["count"], cap)
     has_diag = "updates" in d  # files written before the diagnostics lack them
-    untrained = untrained_modules(run["method"], d["updates"]) if has_diag else None
+    untrained = untrained_modules(run.method, d["updates"]) if has_diag else None
     for j in range(len(d["count"])):
-      row = {"label": run["label"], "method": run["method"], "eta": eta_text(run),
+      row = {"label": run.label, "method": run.method, "eta": eta_text(run),
              "seed": first + j, "episodes": int(d["count"][j]),
              "episodes_recorded": int(min(d["count"][j], cap)),
              "success_own_last_quarter": float(own["success"][j]),
@@ -112,11 +113,11 @@ def per_seed_rows(cfg, per_run) -> list[dict]:
              "reached_min_success": bool(own["success"][j] >= MIN_SUCCESS)}
       if has_diag:
         row.update({"updates_plus": int(d["updates"][j, 0]),
-                    "updates_minus": (int(d["updates"][j, 1]) if is_maxpain(run["method"])
+                    "updates_minus": (int(d["updates"][j, 1]) if is_maxpain(run.method)
                                       else ""),
                     "untrained_module": bool(untrained[j])})
       if "replay_added" in d:  # transitions routed to each buffer
-        sep = method_info(run["method"]).separate_buffers
+        sep = method_info(run.method).separate_buffers
         row.update({"routed_positive": int(d["replay_added"][j, 0]),
                     "routed_negative": int(d["replay_added"][j, 1]) if sep else ""})
       if "value_n" in d:
@@ -125,21 +126,21 @@ def per_seed_rows(cfg, per_run) -> list[dict]:
   return rows
 
 
-def summarize(cfg, per_run) -> tuple[list[dict], dict]:
+def summarize(spec: Spec, per_run) -> tuple[list[dict], dict]:
   """One row per configuration (means over its seeds) and its per-episode curves."""
-  cap = cfg["learning"]["max_episodes"]
+  cap = spec.learner.max_episodes
   rows, curves = [], {}
-  for i, run in enumerate(cfg["run"]):
+  for i, run in enumerate(spec.runs):
     d = per_run[i]
     common, tail = plotted_episodes(d["count"], cap)
     length = d["length"][:, :common].astype(np.float64)
     coll = d["collisions"][:, :common].astype(np.float64)
-    curves[run["label"]] = {"step length": length, "collisions": coll}
+    curves[run.label] = {"step length": length, "collisions": coll}
     etas = eta_text(run)
     nan = math.nan
     per_seed = lambda x: x.mean(1) if common else np.full(len(x), nan)
     rows.append({
-        "label": run["label"], "method": run["method"], "eta": etas,
+        "label": run.label, "method": run.method, "eta": etas,
         "seeds": int(len(d["count"])), "episodes_mean": float(d["count"].mean()),
         "episodes_plotted": common,
         "step_length_mean": float(per_seed(length).mean()),
@@ -163,17 +164,17 @@ def untrained_modules(method: str, updates: np.ndarray) -> np.ndarray:
   return np.any((np.asarray(updates) == 0) & live, axis=1)
 
 
-def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
+def diagnostics(run: Run, d: dict, length, coll, common: int, tail) -> dict:
   """A configuration's diagnostic columns: seed intervals, last-quarter success and bumps,
   what each module trained on (updates, routed transitions) and how the agents acted."""
   nan = math.nan
   seed_len = length.mean(1) if common else np.full(len(length), nan)
   seed_coll = coll.mean(1) if common else np.full(len(coll), nan)
   bumps = d["bumps"][:, :common].astype(np.float64)
-  maxpain = is_maxpain(run["method"])
+  maxpain = is_maxpain(run.method)
   lo_l, hi_l = mean_ci(seed_len)
   lo_c, hi_c = mean_ci(seed_coll)
-  untrained = untrained_modules(run["method"], d["updates"])
+  untrained = untrained_modules(run.method, d["updates"])
   own = own_last_quarter(d["success"], d["count"], d["success"].shape[1])
   rise = own_last_quarter_rise(d["success"], d["count"], d["success"].shape[1])
   lo_r, hi_r = mean_ci(rise)
@@ -205,7 +206,7 @@ def diagnostics(run: dict, d: dict, length, coll, common: int, tail) -> dict:
   }
 
 
-def mechanism_of_seed(run: dict, d: dict, j: int) -> dict:
+def mechanism_of_seed(run: Run, d: dict, j: int) -> dict:
   """Agent j's mechanism readings (seeds.csv, the mechanism figure): the share of its
   robot-steps acting from pi+ (MaxPain), its states in wall contact, and V+ and |V-| at the
   backup's etas in free and contact states (NaN where it met none), over its last quarter of
@@ -217,7 +218,7 @@ def mechanism_of_seed(run: dict, d: dict, j: int) -> dict:
   # [module, (free, contact)]; NaN where the agent was never in that kind of state
   values = np.where(n > 0, d[pre + "value_sum"][j] / np.maximum(n, 1), np.nan)
   acted = max(n.sum(), 1.0)
-  maxpain = is_maxpain(run["method"])
+  maxpain = is_maxpain(run.method)
   return {"window": "last quarter" if tail else "whole run",
           "acting_plus_frac": float(d[pre + "acted_plus"][j] / acted) if maxpain else "",
           "contact_state_frac": float(n[1] / acted),
@@ -226,19 +227,19 @@ def mechanism_of_seed(run: dict, d: dict, j: int) -> dict:
           "v_minus_abs_contact": float(values[1, 1]) if maxpain else ""}
 
 
-def readings(run: dict, d: dict, added: str, prefix: str = "") -> dict:
+def readings(run: Run, d: dict, added: str, prefix: str = "") -> dict:
   """A configuration's mean mechanism readings over its agents (READINGS), from their
   counters over one window (prefix "": the whole run; "tail_": the last quarter's), `added`
   naming the transitions written per buffer: the share routed to the negative buffer
   (softDMP-sep), of robot-steps acting from pi+ (MaxPain) and in wall contact, and V+ and |V-|
   at the backup's etas in free and contact states. Counters a method has no use for are not
   read."""
-  maxpain = is_maxpain(run["method"])
+  maxpain = is_maxpain(run.method)
   value_n = d[prefix + "value_n"]
   values = d[prefix + "value_sum"] / np.maximum(value_n[:, None, :], 1)  # [N, module, state]
   acted = np.maximum(value_n.sum(1).astype(np.float64), 1)  # robot-steps acted in
   routed = lambda a: float((a[:, 1] / np.maximum(a.sum(1), 1)).mean())
-  out = (routed(d[added].astype(np.float64)) if method_info(run["method"]).separate_buffers
+  out = (routed(d[added].astype(np.float64)) if method_info(run.method).separate_buffers
          else "",
          float((d[prefix + "acted_plus"] / acted).mean()) if maxpain else "",
          float((value_n[:, 1] / acted).mean()),
@@ -254,7 +255,7 @@ TAIL_COLUMNS = ("tail_from_step", "untrained_seeds_last_quarter",
                 *(f"{k}_last_quarter" for k in READINGS))
 
 
-def tail_diagnostics(run: dict, d: dict) -> dict:
+def tail_diagnostics(run: Run, d: dict) -> dict:
   """The mechanism's columns over the run's last quarter of control steps (results.
   TAIL_FIELDS), where the verdicts read the agents: which modules still trained, what went to
   the negative buffer, how often pi+ acted and what the modules' values were. Empty strings
@@ -267,7 +268,7 @@ def tail_diagnostics(run: dict, d: dict) -> dict:
   # the earliest step any agent's counters began at (a resumed, extended run's may be before
   # its own last quarter)
   return {"tail_from_step": int(d["tail_from"].min()),
-          "untrained_seeds_last_quarter": int(untrained_modules(run["method"],
+          "untrained_seeds_last_quarter": int(untrained_modules(run.method,
                                                                 d["tail_updates"]).sum()),
           **{f"{k}_last_quarter": v for k, v in window.items()}}
 

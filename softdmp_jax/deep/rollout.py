@@ -184,7 +184,7 @@ def report_rollouts(folder, spec: Spec, steps: int, keep: bool = False, fps: int
   with np.load(folder / "agents.npz") as f:
     agents = {k: f[k] for k in f.files if k != "labels"}
   per_run = summaries.split_runs(agents, spec.seeds.count, range(len(spec.runs)))
-  picks = summaries.report_agents(summaries.per_seed_rows(spec.resolved, per_run))
+  picks = summaries.report_agents(summaries.per_seed_rows(spec, per_run))
   paths = []
   for pick in picks:
     log(f"  {pick['why']}: {pick['label']}, median seed {pick['seed']}")

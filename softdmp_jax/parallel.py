@@ -155,3 +155,13 @@ def compile_sharded(run: Callable, *padded_examples) -> Callable:
   count). Returns the compiled executable; it takes and returns padded batches. Compiling
   several programs this way in threads overlaps their XLA compilations."""
   return run.mapped.lower(*padded_examples).compile()
+
+
+def lower_as_a_fresh_process() -> None:
+  """Clear JAX's in-memory tracing and lowering caches, so that the programs lowered next get
+  the text a fresh process gives them. JAX numbers a program's private functions
+  (`_take_13`) in the order its caches first met them, so the same program lowered after
+  other work in one process can come out as other text; the persistent compilation cache
+  (JAX_COMPILATION_CACHE_DIR), keyed on that text, then misses, and a notebook's second
+  sweep, or a resumed one, compiles again for the better part of a minute."""
+  jax.clear_caches()

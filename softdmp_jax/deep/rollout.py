@@ -20,6 +20,7 @@ from softdmp_jax.analysis import summaries
 from softdmp_jax.deep.agent import make_train
 from softdmp_jax.deep.sweep import build_env, grid_hparams
 from softdmp_jax.envs.render import draw_top_down
+from softdmp_jax.parallel import lower_as_a_fresh_process
 from softdmp_jax.policies import acting_etas, behaviour_probs, sample_action
 from softdmp_jax.spec import Spec
 
@@ -87,6 +88,7 @@ def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
     return jax.lax.scan(body, start, keys)[1]
 
   k_reset, k_act = jax.random.split(jax.random.key(seed))
+  lower_as_a_fresh_process()
   start = jax.jit(env.reset)(k_reset)
   qpos, obs, action, reward, ended, goal = jax.jit(run_all)(
       params, hp, eta_act, start, jax.random.split(k_act, steps))

@@ -37,8 +37,8 @@ from softdmp_jax.deep.agent import (NO_TAIL, DeepHParams, hparams_for, make_trai
 from softdmp_jax.envs.base import Env
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.interrupts import StopAfterChunk
-from softdmp_jax.parallel import (batch_mesh, check_fits, compile_sharded, pad_batch, sharded,
-                                  state_bytes)
+from softdmp_jax.parallel import (batch_mesh, check_fits, compile_sharded,
+                                  lower_as_a_fresh_process, pad_batch, sharded, state_bytes)
 from softdmp_jax.policies import is_maxpain
 from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.results import DIAG_FIELDS, EPISODE_FIELDS, PARAMS_PREFIX
@@ -191,6 +191,7 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   # the chunk updates the grid's state in place: a maze grid's replay is about 11 GB
   init, chunk = sharded(trainer.init), sharded(trainer.chunk, donate=(0,))
   t = time.perf_counter()
+  lower_as_a_fresh_process()  # the persistent cache's key, whatever this process did before
   abstract = jax.eval_shape(init.mapped, keys, hp)
   check_fits(abstract, n_dev, f"a grid of {n} agents x {dcfg.robots} robots",
              "learning.buffer_size, learning.seeds or learning.robots")

@@ -789,7 +789,9 @@ def test_the_preregistered_grids_are_the_papers_17_configurations_on_held_out_se
   from softdmp_jax.analysis.claims import PROBE_ROOT_SEEDS
 
   grids = {p.stem: load_config(p) for p in (SWEEP_DIR / "fig7").glob("*.toml")}
-  assert sorted(grids) == ["fast_three_room", "fast_tmaze", "fast_umaze", "fast_umaze_soft"]
+  assert sorted(grids) == ["fast_three_room", "fast_tmaze", "fast_umaze", "fast_umaze_soft",
+                           "paper_three_room", "paper_tmaze", "paper_umaze",
+                           "paper_umaze_gamma09"]
   etas = {"sql": {1e4, 1e3, 100.0, 10.0, 0.0}, "softdmp_one": {1e4, 1e3, 100.0, 10.0, 0.0},
           "softdmp_sep": {1e4, 1e3, 100.0, 10.0, 0.0}}
   for name, cfg in grids.items():
@@ -805,6 +807,14 @@ def test_the_preregistered_grids_are_the_papers_17_configurations_on_held_out_se
     assert len({r["behaviour"] or cfg["learning"]["behaviour"] for r in runs}) == 1, name
   assert grids["fast_umaze_soft"]["learning"]["behaviour"] == "soft"
   assert {c["env"]["maze"] for c in grids.values()} == {"umaze", "tmaze", "three_room"}
+  # the paper's task: its speed and period, gamma 0.99 for DQN, SQL and Q+ but in the record
+  paper = {k: c for k, c in grids.items() if k.startswith("paper_")}
+  assert {c["env"]["maze"] for c in paper.values()} == {"umaze", "tmaze", "three_room"}
+  for name, cfg in paper.items():
+    assert (cfg["env"]["linear_velocity"], cfg["env"]["control_period"]) == (0.15, 0.2), name
+    assert cfg["learning"]["robots"] * cfg["learning"]["n_steps"] >= 1_000_000, name
+    assert cfg["learning"]["gamma_plus"] == 0.99, name
+    assert cfg["learning"]["gamma"] == (0.9 if name == "paper_umaze_gamma09" else 0.99), name
 
 
 def test_merge_joins_the_agents_parameters(tmaze_sweep, tmp_path):

@@ -186,10 +186,11 @@ class Diagnostics:
   (free, contact); a state is in contact when the step into it touched a wall.
 
   tail_*: the same over the last quarter of the run's control steps (from
-  DeepHParams.tail_start, a sweep's DeepConfig.tail_start), where a verdict reads the agents, and tail_added [2] the transitions
-  written to each buffer there (softDMP-sep: positive, negative). tail_from: the step those
-  counters began at (-1 before it; a run extended past its first tail_start by --resume keeps
-  counting from there, and says so here)."""
+  DeepHParams.tail_start, a sweep's DeepConfig.tail_start), where a verdict reads the
+  agents, and tail_added [2] the transitions written to each buffer there (softDMP-sep:
+  positive, negative). tail_from: the step those counters began at (-1 before it; a run
+  extended past its first tail_start by --resume keeps counting from there, and says so
+  here)."""
 
   updates: jax.Array
   acted_plus: jax.Array

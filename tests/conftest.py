@@ -21,6 +21,13 @@ _OWN_CACHE = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
   _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="softdmp-xla-")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
+# XLA's CPU backend at LLVM optimisation level 1 (of 3): the smoke maze sweep compiles in
+# 22 s instead of 35 s on 2 cores and steps in 9.4 ms instead of 6.9, and the suite's time is
+# mostly compiling. Every test compares programs built under the same flags, or numbers to a
+# tolerance; a level the user set is kept.
+SUITE_XLA_FLAGS = "--xla_backend_optimization_level=1"
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+  os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SUITE_XLA_FLAGS}".strip()
 
 import numpy as np
 import pytest
@@ -35,6 +42,16 @@ from softdmp_jax.spec import Run, Seeds, Spec
 def pytest_sessionfinish():
   if _OWN_CACHE:  # the cache this run made, not one the user set
     shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
+
+def subprocess_env(host_devices: int | None = None, **extra: str) -> dict:
+  """The environment of a process a test starts: this run's XLA cache and compiler level,
+  `host_devices` forced CPU devices (None: the process picks its own count), and `extra`."""
+  flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+           if not f.startswith("--xla_force_host_platform_device_count")]
+  if host_devices is not None:
+    flags.append(f"--xla_force_host_platform_device_count={host_devices}")
+  return dict(os.environ, XLA_FLAGS=" ".join(flags), **extra)
 
 
 def analysis_spec(runs: list[dict], max_episodes: int, seeds: int, first_seed: int = 0) -> Spec:

@@ -3,7 +3,6 @@ the replay buffers, and the smoke maze sweep end to end (sweeps/smoke_maze.toml)
 import csv
 import functools
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -413,7 +412,8 @@ def _check_inspect(out, no_checkpoint, capsys):
 def test_smoke_sweep_on_4_devices_equals_1_device(tmp_path, smoke):
   """The grid laid over 4 forced CPU devices (14 agents padded to 16) gives every agent the
   episodes it has on the device count of this process (1 or the cores)."""
-  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+  from conftest import subprocess_env
+  env = subprocess_env(host_devices=4)
   cmd = [sys.executable, "-m", "softdmp_jax.cli", "sweep", "smoke_maze", "--out", str(tmp_path),
          "--no-progress"]
   res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
@@ -449,7 +449,8 @@ def test_2_processes_killed_then_resumed_equal_1_process(tmp_path, smoke):
   the grid. Process 1 is killed with SIGKILL after its first checkpoint, process 0 once its
   share is finished; resumed, process 0 keeps its finished share, process 1 continues from its
   checkpoint, and process 0 merges the shards into the files of the one-process run."""
-  env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+  from conftest import subprocess_env
+  env = subprocess_env()
   shards = tmp_path / "smoke_maze" / "shards"
 
   def start(port, *extra):

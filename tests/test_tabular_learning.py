@@ -1,5 +1,4 @@
 """The tabular learner against a plain float64 Python loop fed the same random numbers."""
-import os
 import subprocess
 import sys
 import textwrap
@@ -123,8 +122,8 @@ SHARD_SCRIPT = textwrap.dedent("""
 
 @pytest.mark.slow
 def test_sharded_over_forced_cpu_devices_equals_single_device():
-  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4",
-             JAX_PLATFORMS="cpu")
+  from conftest import subprocess_env
+  env = subprocess_env(host_devices=4, JAX_PLATFORMS="cpu")
   out = subprocess.run([sys.executable, "-c", SHARD_SCRIPT], env=env, capture_output=True,
                        text=True, timeout=600)
   assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-3000:]

@@ -39,6 +39,19 @@ from softdmp_jax.policies import is_maxpain
 from softdmp_jax.spec import Run, Seeds, Spec
 
 
+def pytest_collection_modifyitems(items):
+  """Slow tests that share no module- or class-scoped fixture run first, so that the two
+  workers (pytest-xdist hands out the collection in order) end on short tests rather than
+  one of them on a two-minute one; the others keep their module's order, in which such a
+  fixture is built once."""
+  def alone(item) -> bool:
+    defs = getattr(item, "_fixtureinfo", None)
+    shared = defs is not None and any(d[-1].scope in ("package", "module", "class")
+                                      for d in defs.name2fixturedefs.values())
+    return item.get_closest_marker("slow") is not None and not shared
+  items.sort(key=lambda item: not alone(item))  # stable: each group keeps its order
+
+
 def pytest_sessionfinish():
   if _OWN_CACHE:  # the cache this run made, not one the user set
     shutil.rmtree(_OWN_CACHE, ignore_errors=True)

@@ -21,10 +21,10 @@ _OWN_CACHE = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
   _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="softdmp-xla-")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
-# XLA's CPU backend at LLVM optimisation level 1 (of 3): the smoke maze sweep compiles in
-# 22 s instead of 35 s on 2 cores and steps in 9.4 ms instead of 6.9, and the suite's time is
-# mostly compiling. Every test compares programs built under the same flags, or numbers to a
-# tolerance; a level the user set is kept.
+# XLA's CPU backend at LLVM optimisation level 1, below XLA's default: the smoke sweep
+# compiles in 22 s instead of 35 s on 2 cores and steps in 9.4 ms instead of 6.9, and the
+# suite's time is mostly compiling. Every test compares programs built under the same flags,
+# or numbers to a tolerance; a level the user set is kept.
 SUITE_XLA_FLAGS = "--xla_backend_optimization_level=1"
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
   os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SUITE_XLA_FLAGS}".strip()

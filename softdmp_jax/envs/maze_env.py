@@ -319,8 +319,10 @@ class MazeEnv(Env):
     env)."""
     k_start, k_obs, k_next = jax.random.split(key, 3)
     geo = self.geometry(maze)
-    data = mjx.make_data(geo.model)
-    data = mjx.forward(geo.model, data.replace(qpos=self._start_qpos(geo, k_start)))
+    # Only the state (qpos, zero velocity and warm start) is set: the first mjx.step
+    # recomputes every derived quantity from it, as after the auto-reset in `step`, and
+    # the observations read qpos alone. A forward here would only add tracing and compile.
+    data = mjx.make_data(geo.model).replace(qpos=self._start_qpos(geo, k_start))
     obs = self.observe(geo, data, k_obs)
     false = jnp.asarray(False)
     info = {"collision": false, "key": k_next, "episode_metrics": zero_metrics(),

@@ -21,4 +21,7 @@ SOLVERS = {
     "rolled": dict(ls_unroll=1),
     "unroll": dict(ls_unroll=20),
     "fixed_unroll": dict(solver_loop="fixed", ls_unroll=20),
+    # fewer Newton trips of the fixed loop: its cost is per trip, converged or not
+    "fixed_unroll_it4": dict(solver_loop="fixed", ls_unroll=20, iterations=4),
+    "fixed_unroll_it2": dict(solver_loop="fixed", ls_unroll=20, iterations=2),
 }

@@ -178,6 +178,31 @@ def test_mjx_matches_c_engine_with_wall_contacts(env, reset, step):
   assert np.mean(np.asarray(touched) == ref_contact) > 0.97
 
 
+def test_a_step_reads_only_the_state_so_reset_needs_no_forward_pass(env, reset, step):
+  """reset and the auto-reset set only the state (qpos, qvel, warm start, time, ...), no
+  mjx.forward: the next mjx.step derives everything else. With every derived quantity of the
+  reset's data NaN (body poses, forces, contacts, constraint rows), the episode is the same
+  bit for bit."""
+  import dataclasses
+  state = reset(jax.random.key(2))
+  d = state.data
+  inputs = {"time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
+            "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata"}
+  nan = lambda t: jax.tree.map(
+      lambda x: jnp.full_like(x, jnp.nan) if jnp.issubdtype(x.dtype, jnp.floating) else x, t)
+  derived = {f.name: nan(getattr(d, f.name)) for f in dataclasses.fields(d)
+             if not f.name.startswith("_") and f.name not in inputs}
+  assert {"xpos", "geom_xpos", "qacc", "qfrc_constraint"} <= set(derived)
+  poisoned = state.replace(data=d.replace(**derived).replace(_impl=nan(d._impl)))
+  for a in (2, 2, 0, 4, 1):
+    state, poisoned = step(state, a), step(poisoned, a)
+    for k in state.obs:
+      np.testing.assert_array_equal(np.asarray(state.obs[k]), np.asarray(poisoned.obs[k]))
+    for field in ("qpos", "qvel", "qacc_warmstart"):
+      np.testing.assert_array_equal(np.asarray(getattr(state.data, field)),
+                                    np.asarray(getattr(poisoned.data, field)))
+
+
 @pytest.mark.slow
 def test_fast_solver_keeps_the_trajectory(env, reset, step):
   """The maze's solver defaults (MazeOptions: 8 iterations, 5 line-search steps, tolerance

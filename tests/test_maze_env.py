@@ -1,4 +1,6 @@
 """MJX mazes against MuJoCo's C engine (mj_step, mj_ray) and the task's rules."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -183,9 +185,10 @@ def test_a_step_reads_only_the_state_so_reset_needs_no_forward_pass(env, reset, 
   mjx.forward: the next mjx.step derives everything else. With every derived quantity of the
   reset's data NaN (body poses, forces, contacts, constraint rows), the episode is the same
   bit for bit."""
-  import dataclasses
   state = reset(jax.random.key(2))
   d = state.data
+  # MuJoCo's state components (mjtState, all that mjSTATE_INTEGRATION saves); every other
+  # field of mjx.Data is derived from them
   inputs = {"time", "qpos", "qvel", "act", "history", "qacc_warmstart", "plugin_state", "ctrl",
             "qfrc_applied", "xfrc_applied", "eq_active", "mocap_pos", "mocap_quat", "userdata"}
   nan = lambda t: jax.tree.map(

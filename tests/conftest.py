@@ -21,13 +21,17 @@ _OWN_CACHE = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
   _OWN_CACHE = os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="softdmp-xla-")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
-# XLA's CPU backend at LLVM optimisation level 1, below XLA's default: the smoke sweep
-# compiles in 22 s instead of 35 s on 2 cores and steps in 9.4 ms instead of 6.9, and the
-# suite's time is mostly compiling. Every test compares programs built under the same flags,
-# or numbers to a tolerance; a level the user set is kept.
-SUITE_XLA_FLAGS = "--xla_backend_optimization_level=1"
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-  os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {SUITE_XLA_FLAGS}".strip()
+# XLA's CPU backend at LLVM optimisation level 1, below XLA's default, and with its loop
+# fusions emitted by the classic emitters rather than the newer MLIR fusion emitters: the suite's
+# time is mostly compiling, and on 2 cores the smoke sweep compiles in 16.9 s with both flags,
+# 21.9 s with the level alone and 35 s with neither, while its step (11.2 ms) is the level's
+# alone; the fixed-trip solver test takes 36 s instead of 65. Every test compares programs
+# built under the same flags, or numbers to a tolerance; a flag the user set is kept.
+SUITE_XLA_FLAGS = {"xla_backend_optimization_level": "1", "xla_cpu_use_fusion_emitters": "false"}
+_user_flags = os.environ.get("XLA_FLAGS", "")
+os.environ["XLA_FLAGS"] = " ".join(
+    [_user_flags] + [f"--{k}={v}" for k, v in SUITE_XLA_FLAGS.items() if k not in _user_flags]
+).strip()
 
 import numpy as np
 import pytest

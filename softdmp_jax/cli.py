@@ -5,6 +5,7 @@
   softdmp sweep sweeps/chain_eta.toml [--set qvi.gamma=0.95] [--out results]
   softdmp sweep umaze tmaze three_room   (the three maze grids as one batch of agents)
   softdmp redraw results/umaze [--smooth 20]   (a maze sweep's summary and figures, again)
+  softdmp table results/umaze results/tmaze [--out t.md]   (markdown: configurations, claims)
   softdmp sweep umaze --set learning.first_seed=5 --out more   (seeds 5.. of the same grid)
   softdmp merge results/umaze more/umaze --out merged/umaze   (one 10-seed folder)
   softdmp merge results_dqn/umaze results_sql/umaze --out both/umaze   (one grid of both runs)
@@ -118,6 +119,25 @@ def _cmd_redraw(args) -> int:
   except (FileNotFoundError, ValueError, LayoutError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
+  return 0
+
+
+def _cmd_table(args) -> int:
+  from softdmp_jax.analysis.tables import TableError, tables
+
+  try:
+    text = tables(args.folder)
+  except TableError as err:
+    print(f"softdmp: {err}", file=sys.stderr)
+    return 2
+  if args.out:
+    from softdmp_jax.results import atomic_write_bytes
+    import pathlib
+
+    atomic_write_bytes(pathlib.Path(args.out), text.encode())
+    print(f"wrote {args.out}")
+  else:
+    print(text, end="")
   return 0
 
 
@@ -332,6 +352,13 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--smooth", type=int, default=None,
                   help="moving-average window of the learning curves (default: the sweep's)")
   sp.set_defaults(fn=_cmd_redraw)
+
+  sp = sub.add_parser("table", help="markdown tables of finished maze sweeps: each one's "
+                      "configurations (summary.csv), then the paper's claims across them "
+                      "(claims.csv)")
+  sp.add_argument("folder", nargs="+", help="results folders of maze sweeps (results/umaze)")
+  sp.add_argument("--out", default=None, help="write the tables to this file (default: print)")
+  sp.set_defaults(fn=_cmd_table)
 
   sp = sub.add_parser("merge", help="one results folder from finished maze sweeps: each "
                       "configuration's consecutive seed ranges (learning.first_seed), then "

@@ -345,6 +345,43 @@ def test_redraw_rebuilds_a_sweep_from_its_files(tmaze_sweep, tmp_path, capsys):
   assert "config.json or agents.npz lacks 'max_episodes'" in capsys.readouterr().err
 
 
+def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
+  """`softdmp table` prints a sweep's configurations as summary.csv has them (success over
+  the agents' own last quarter with its interval, the best in bold, the flags of a
+  configuration still rising) and each claim's VERDICT row of claims.csv, per folder."""
+  folder = tmp_path / "tmaze"
+  shutil.copytree(tmaze_sweep, folder)
+  rows = list(csv.DictReader(open(folder / "summary.csv")))
+  rows[1]["success_still_rising"], rows[2]["untrained_seeds"] = "True", "2"
+  with open(folder / "summary.csv", "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+  out = tmp_path / "t.md"
+  assert cli.main(["table", str(folder), str(tmaze_sweep), "--out", str(out)]) == 0
+  text = out.read_text()
+  first = text.split("### ")[1]  # the changed folder's section
+  lines = {line.split(" | ")[0].lstrip("| "): line for line in first.splitlines()
+           if line.startswith("| ")}
+  best = max(rows, key=lambda r: float(r["success_own_last_quarter"]))
+  for r in rows:
+    line = lines[r["label"]]
+    success = f"{float(r['success_own_last_quarter']):.2f} {r['success_own_ci95']}"
+    assert success in line and f"{float(r['step_length_last_quarter']):.1f}" in line
+    assert (f"**{success}**" in line) == (r is best), line
+  assert "still rising" in lines[rows[1]["label"]] and "2 seeds untrained" in lines[rows[2]["label"]]
+  verdicts = [r for r in csv.DictReader(open(folder / "claims.csv")) if r["comparison"] == "VERDICT"]
+  claim1 = next(r for r in verdicts if r["claim"] == "1")
+  row1 = next(line for line in text.splitlines() if line.startswith("| 1. "))
+  assert row1.count(claim1["outcome"]) == 2 and "provisional" in row1  # 5 seeds, both folders
+  assert text.count("### ") == 3 and "interrupted run" not in text
+  (folder / "agents.npz").rename(folder / "agents.partial.npz")
+  assert cli.main(["table", str(folder)]) == 0
+  assert "an interrupted run (agents.partial.npz)" in capsys.readouterr().out
+  assert cli.main(["table", str(tmp_path / "nope")]) == 2
+  assert "no summary.csv" in capsys.readouterr().err
+
+
 def test_config_keys_come_from_the_settings_dataclasses(capsys):
   """Every settable field of MazeOptions / DeepConfig / TabularConfig is a TOML key with the
   dataclass's default, and a config's values build the same dataclass (issue 16)."""

@@ -23,6 +23,11 @@ PAPER_BEST_ETA = {
     "softdmp_one": {"umaze": "(1000, -1000)", "tmaze": "(10, -10)", "three_room": "(10, -10)"},
 }
 METRICS = ("length", "collisions")  # episode length (steps) and collisions, lower is better
+# Each claim in a few words, for tables (`claims` below states and tests them in full).
+CLAIM_NAMES = {1: "soft and MaxPain methods beat DQN and DMP",
+               2: "softDMP-sep beats softDMP-one",
+               3: "the paper's eta is each method's best",
+               4: "SQL 0 avoids collisions"}
 
 
 def _verdict(outcomes: list[str], need: int | None = None) -> str:

@@ -1,0 +1,108 @@
+"""Markdown tables of finished maze sweeps, read from the files a sweep writes: one table of
+configurations per results folder (summary.csv) and one of the paper's claims across folders
+(claims.csv's VERDICT rows), for a report that quotes its numbers from the files rather than
+by hand. `softdmp table FOLDER...` prints both."""
+from __future__ import annotations
+
+import csv
+import pathlib
+
+from softdmp_jax.analysis.claims import CLAIM_NAMES
+
+# summary.csv's columns that the configuration table reads (summaries.summarize writes them)
+SUMMARY_COLUMNS = ("label", "success_own_last_quarter", "success_own_ci95",
+                   "step_length_last_quarter", "collisions_last_quarter",
+                   "success_still_rising", "untrained_seeds", "seeds_past_record")
+CLAIM_COLUMNS = ("claim", "comparison", "outcome", "evidence", "detail")
+
+
+class TableError(ValueError):
+  """A folder whose files the tables cannot read, with the reason."""
+
+
+def _rows(folder: pathlib.Path, name: str, columns: tuple[str, ...]) -> list[dict]:
+  path = folder / name
+  if not path.is_file():
+    raise TableError(f"{folder}: no {name} (a finished maze sweep writes one; "
+                     "`softdmp redraw` rebuilds it from agents.npz)")
+  with open(path, newline="") as f:
+    rows = list(csv.DictReader(f))
+  missing = [c for c in columns if rows and c not in rows[0]]
+  if not rows or missing:
+    raise TableError(f"{path}: " + (f"no column {missing[0]!r}: not a maze sweep's, or "
+                                    "an older version's (`softdmp redraw` rewrites a maze "
+                                    "sweep's)" if rows else "no rows"))
+  return rows
+
+
+def _flags(row: dict) -> str:
+  """Why a configuration's numbers need a second look: still rising by the rise test, a
+  module that never trained, seeds past the episode record."""
+  flags = []
+  if row["success_still_rising"] == "True":
+    flags.append("still rising")
+  for column, what in (("untrained_seeds", "untrained"), ("seeds_past_record", "past record")):
+    n = int(float(row[column] or 0))
+    if n:
+      flags.append(f"{n} seed{'s' * (n > 1)} {what}")
+  return ", ".join(flags)
+
+
+def configuration_table(folder) -> str:
+  """Per configuration of the sweep in `folder`: success over each agent's own last quarter
+  (mean over seeds [95% t interval]), steps and collision steps per episode over the last
+  quarter of the episodes every seed has, and its flags; the best success in bold."""
+  rows = _rows(pathlib.Path(folder), "summary.csv", SUMMARY_COLUMNS)
+  best = max(float(r["success_own_last_quarter"]) for r in rows)
+  lines = ["| configuration | success [95% CI] | steps | collisions | flags |",
+           "|---|---|---|---|---|"]
+  for r in rows:
+    s = float(r["success_own_last_quarter"])
+    success = f"{s:.2f} {r['success_own_ci95']}"
+    if s == best:
+      success = f"**{success}**"
+    lines.append(f"| {r['label']} | {success} | {float(r['step_length_last_quarter']):.1f} | "
+                 f"{float(r['collisions_last_quarter']):.1f} | {_flags(r)} |")
+  return "\n".join(lines)
+
+
+def _cell(verdicts: list[dict]) -> str:
+  """One claim's verdict in one folder; claim 3 has one per method ("sql: supported")."""
+  words = []
+  for v in verdicts:
+    method = v["detail"].split(":")[0] if len(verdicts) > 1 else ""
+    words.append(f"{method}: {v['outcome']}" if method else v["outcome"])
+  why = sorted({v["evidence"] for v in verdicts if v["evidence"] != "final"})
+  return "; ".join(words) + (f" ({'; '.join(why)})" if why else "")
+
+
+def verdict_table(folders) -> str:
+  """The paper's claims (rows) against the sweeps in `folders` (columns, by folder name):
+  each claim's verdict there, and why its evidence is provisional where it is."""
+  folders = [pathlib.Path(f) for f in folders]
+  verdicts = {}
+  for folder in folders:
+    for r in _rows(folder, "claims.csv", CLAIM_COLUMNS):
+      if r["comparison"] == "VERDICT":
+        verdicts.setdefault((folder, r["claim"]), []).append(r)
+  claims = sorted({c for _, c in verdicts}, key=int)
+  lines = ["| claim | " + " | ".join(f.name for f in folders) + " |",
+           "|---|" + "---|" * len(folders)]
+  for c in claims:
+    cells = [_cell(verdicts[(f, c)]) if (f, c) in verdicts else "not judged" for f in folders]
+    name = CLAIM_NAMES.get(int(c))
+    lines.append(f"| {c}. {name} | " if name else f"| {c} | ")
+    lines[-1] += " | ".join(cells) + " |"
+  return "\n".join(lines)
+
+
+def tables(folders) -> str:
+  """Both tables: each folder's configurations, then the claims across the folders."""
+  parts = []
+  for f in map(pathlib.Path, folders):
+    stopped = ((f / "agents.partial.npz").is_file() and not (f / "agents.npz").is_file())
+    note = ("an interrupted run (agents.partial.npz): its numbers are those of the steps it "
+            "ran\n\n" if stopped else "")
+    parts.append(f"### {f.name}\n\n{note}{configuration_table(f)}")
+  parts.append(f"### Claims\n\n{verdict_table(folders)}")
+  return "\n\n".join(parts) + "\n"

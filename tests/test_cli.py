@@ -380,6 +380,13 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
   assert "an interrupted run (agents.partial.npz)" in capsys.readouterr().out
   assert cli.main(["table", str(tmp_path / "nope")]) == 2
   assert "no summary.csv" in capsys.readouterr().err
+  rows[0]["episodes_mean"] = str(float(rows[0]["episodes_mean"]) + 1)  # stale: another run's
+  with open(folder / "summary.csv", "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+  assert cli.main(["table", str(folder)]) == 2
+  assert "summary.csv is not that of agents.partial.npz" in capsys.readouterr().err
 
 
 def test_config_keys_come_from_the_settings_dataclasses(capsys):

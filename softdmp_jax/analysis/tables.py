@@ -7,10 +7,12 @@ from __future__ import annotations
 import csv
 import pathlib
 
+import numpy as np
+
 from softdmp_jax.analysis.claims import CLAIM_NAMES
 
 # summary.csv's columns that the configuration table reads (summaries.summarize writes them)
-SUMMARY_COLUMNS = ("label", "success_own_last_quarter", "success_own_ci95",
+SUMMARY_COLUMNS = ("label", "seeds", "episodes_mean", "success_own_last_quarter", "success_own_ci95",
                    "step_length_last_quarter", "collisions_last_quarter",
                    "success_still_rising", "untrained_seeds", "seeds_past_record")
 CLAIM_COLUMNS = ("claim", "comparison", "outcome", "evidence", "detail")
@@ -35,6 +37,27 @@ def _rows(folder: pathlib.Path, name: str, columns: tuple[str, ...]) -> list[dic
   return rows
 
 
+def _check_current(folder: pathlib.Path, rows: list[dict]) -> None:
+  """summary.csv is derived from agents.npz: its configurations, seeds and episode counts
+  must be those of the agents beside it, else it is stale (a merge or rerun not redrawn)."""
+  path = next((folder / n for n in ("agents.npz", "agents.partial.npz")
+               if (folder / n).is_file()), None)
+  if path is None:
+    raise TableError(f"{folder}: no agents.npz beside summary.csv (nor agents.partial.npz)")
+  with np.load(path) as f:
+    labels, count = f["labels"].astype(str), f["count"]
+  ours = {r["label"]: (int(r["seeds"]), float(r["episodes_mean"])) for r in rows}
+  theirs = {x: (int((labels == x).sum()), float(count[labels == x].mean()))
+            for x in dict.fromkeys(labels)}
+  for label in dict.fromkeys([*ours, *theirs]):
+    a, b = ours.get(label), theirs.get(label)
+    if a is None or b is None or a[0] != b[0] or abs(a[1] - b[1]) > 1e-6 * max(1.0, b[1]):
+      raise TableError(f"{folder}: summary.csv is not that of {path.name} ({label!r}: "
+                       f"{'absent' if a is None else f'{a[0]} seeds, {a[1]:.1f} episodes'} "
+                       f"against {'absent' if b is None else f'{b[0]} seeds, {b[1]:.1f}'}); "
+                       "`softdmp redraw` rebuilds it")
+
+
 def _flags(row: dict) -> str:
   """Why a configuration's numbers need a second look: still rising by the rise test, a
   module that never trained, seeds past the episode record."""
@@ -52,7 +75,9 @@ def configuration_table(folder) -> str:
   """Per configuration of the sweep in `folder`: success over each agent's own last quarter
   (mean over seeds [95% t interval]), steps and collision steps per episode over the last
   quarter of the episodes every seed has, and its flags; the best success in bold."""
-  rows = _rows(pathlib.Path(folder), "summary.csv", SUMMARY_COLUMNS)
+  folder = pathlib.Path(folder)
+  rows = _rows(folder, "summary.csv", SUMMARY_COLUMNS)
+  _check_current(folder, rows)
   best = max(float(r["success_own_last_quarter"]) for r in rows)
   lines = ["| configuration | success [95% CI] | steps | collisions | flags |",
            "|---|---|---|---|---|"]

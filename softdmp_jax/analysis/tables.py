@@ -12,8 +12,8 @@ import numpy as np
 from softdmp_jax.analysis.claims import CLAIM_NAMES
 
 # summary.csv's columns that the configuration table reads (summaries.summarize writes them)
-SUMMARY_COLUMNS = ("label", "seeds", "episodes_mean", "success_own_last_quarter", "success_own_ci95",
-                   "step_length_last_quarter", "collisions_last_quarter",
+SUMMARY_COLUMNS = ("label", "seeds", "episodes_mean", "success_own_last_quarter",
+                   "success_own_ci95", "step_length_last_quarter", "collisions_last_quarter",
                    "success_still_rising", "untrained_seeds", "seeds_past_record")
 CLAIM_COLUMNS = ("claim", "comparison", "outcome", "evidence", "detail")
 

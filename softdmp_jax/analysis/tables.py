@@ -92,11 +92,10 @@ def configuration_table(folder) -> str:
 
 
 def _cell(verdicts: list[dict]) -> str:
-  """One claim's verdict in one folder; claim 3 has one per method ("sql: supported")."""
-  words = []
-  for v in verdicts:
-    method = v["detail"].split(":")[0] if len(verdicts) > 1 else ""
-    words.append(f"{method}: {v['outcome']}" if method else v["outcome"])
+  """One claim's verdict in one folder; claim 3 has one per method, its detail naming it
+  ("sql: best eta here 0, ..."), and each is shown with its method ("sql: supported")."""
+  words = [f"{v['detail'].split(':')[0]}: {v['outcome']}" if v["claim"] == "3" else v["outcome"]
+           for v in verdicts]
   why = sorted({v["evidence"] for v in verdicts if v["evidence"] != "final"})
   return "; ".join(words) + (f" ({'; '.join(why)})" if why else "")
 

@@ -319,6 +319,26 @@ def test_rollout_of_a_trained_agent(smoke, tmp_path, capsys):
   assert "keeps only the parameters of the agents its report shows" in capsys.readouterr().err
 
 
+def test_rollout_program_is_reused_until_its_maze_file_changes(tmp_path):
+  """The rollout's env and jitted program are built once per sweep and maze layout, for
+  every agent of a report; a maze file edited since builds them anew."""
+  import dataclasses
+
+  from softdmp_jax.config import load_spec
+  from softdmp_jax.deep.rollout import _program
+  from softdmp_jax.envs.layout import MAZE_DIR
+
+  maze = tmp_path / "my_umaze.txt"
+  maze.write_text((MAZE_DIR / "umaze.txt").read_text())
+  spec = dataclasses.replace(load_spec("smoke_maze"), maze=str(maze))
+  first = _program(spec)
+  assert _program(spec) is first
+  maze.write_text(maze.read_text().replace("#.G...", "#..G.."))
+  moved = _program(spec)
+  assert moved is not first
+  assert moved[0].layout.goal != first[0].layout.goal
+
+
 @pytest.mark.slow
 def test_kill_9_then_resume_equals_the_uninterrupted_run(tmp_path, smoke):
   """A sweep killed with SIGKILL after its first checkpoint, then resumed, ends with exactly

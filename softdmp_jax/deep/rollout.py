@@ -10,6 +10,7 @@ installed.
 """
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 
 import jax
@@ -18,7 +19,9 @@ import numpy as np
 from softdmp_jax import plots, results
 from softdmp_jax.analysis import summaries
 from softdmp_jax.deep.agent import make_train
-from softdmp_jax.deep.sweep import build_env, grid_hparams
+from softdmp_jax.deep.sweep import grid_hparams
+from softdmp_jax.envs.layout import load_layout
+from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.envs.render import draw_top_down
 from softdmp_jax.parallel import lower_as_a_fresh_process
 from softdmp_jax.policies import acting_etas, behaviour_probs, sample_action
@@ -62,22 +65,31 @@ def load_agent_params(folder, index: int) -> dict:
   return flax.traverse_util.unflatten_dict(flat, sep="/")
 
 
-def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
-            episodes_done: int = 0) -> dict:
-  """`steps` control steps of agent `index` of the sweep from the maze's start (the
-  boltzmann reading at the temperature its `episodes_done` episodes had lowered it to): per step
-  (and the start) the pose qpos [steps + 1, 3], the observations, and per step the action,
-  reward, whether an episode ended there (the env then resets, as in training) and whether
-  it ended at the goal."""
-  env = build_env(spec)
+_PROGRAMS: dict = {}  # (spec, maze layout) -> _build's (env, reset, run_all), the newest few
+
+
+def _program(spec: Spec):
+  """The env and the jitted reset and rollout of `spec`'s agents, built once per sweep and
+  maze layout (read again each call: a maze file edited since builds anew): the agent enters
+  as arguments, not constants, so one traced and compiled program serves every agent of a
+  sweep (and, through JAX's persistent cache, every later rollout of it, as the program is
+  lowered as a fresh process would lower it)."""
+  layout = load_layout(spec.maze)
+  key = (spec, tuple(v.tobytes() if isinstance(v, np.ndarray) else v
+                     for v in dataclasses.astuple(layout)))
+  if key not in _PROGRAMS:
+    while len(_PROGRAMS) >= 4:
+      _PROGRAMS.pop(next(iter(_PROGRAMS)))
+    _PROGRAMS[key] = _build(spec, layout)
+  return _PROGRAMS[key]
+
+
+def _build(spec: Spec, layout):
+  lower_as_a_fresh_process()
+  env = make_env(layout, options=spec.env)
   net = make_train(env, spec.learner).network
-  run = spec.runs[index // spec.seeds.count]
-  hp = jax.tree.map(lambda x: x[0], grid_hparams((run,), 1, spec.defaults))
-  eta_act = acting_etas(hp.behaviour, hp.eta, hp.tau0 / (1.0 + episodes_done * hp.tau_k))
 
   def run_all(params, hp, eta_act, start, keys):
-    # the agent enters as arguments, not constants: one compiled program serves every agent
-    # of a sweep (and, through JAX's persistent cache, every later rollout of it)
     def body(state, key):
       q = jax.vmap(net.apply, (0, None))(params, state.obs)
       u = jax.random.uniform(key, (2,))
@@ -87,10 +99,23 @@ def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
       return nxt, (nxt.data.qpos, nxt.obs, a, nxt.reward, nxt.done | nxt.truncated, goal)
     return jax.lax.scan(body, start, keys)[1]
 
+  return env, jax.jit(env.reset), jax.jit(run_all)
+
+
+def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
+            episodes_done: int = 0) -> dict:
+  """`steps` control steps of agent `index` of the sweep from the maze's start (the
+  boltzmann reading at the temperature its `episodes_done` episodes had lowered it to): per step
+  (and the start) the pose qpos [steps + 1, 3], the observations, and per step the action,
+  reward, whether an episode ended there (the env then resets, as in training) and whether
+  it ended at the goal."""
+  env, reset, run_all = _program(spec)
+  run = spec.runs[index // spec.seeds.count]
+  hp = jax.tree.map(lambda x: x[0], grid_hparams((run,), 1, spec.defaults))
+  eta_act = acting_etas(hp.behaviour, hp.eta, hp.tau0 / (1.0 + episodes_done * hp.tau_k))
   k_reset, k_act = jax.random.split(jax.random.key(seed))
-  lower_as_a_fresh_process()
-  start = jax.jit(env.reset)(k_reset)
-  qpos, obs, action, reward, ended, goal = jax.jit(run_all)(
+  start = reset(k_reset)
+  qpos, obs, action, reward, ended, goal = run_all(
       params, hp, eta_act, start, jax.random.split(k_act, steps))
   cat = lambda a, b: np.concatenate([np.asarray(a)[None], np.asarray(b)])
   return {"env": env, "qpos": cat(start.data.qpos, qpos),

@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from softdmp_jax import cli
+from softdmp_jax import cli, results
 from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config, load_spec, saved_spec
 
 
@@ -353,10 +353,7 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
   shutil.copytree(tmaze_sweep, folder)
   rows = list(csv.DictReader(open(folder / "summary.csv")))
   rows[1]["success_still_rising"], rows[2]["untrained_seeds"] = "True", "2"
-  with open(folder / "summary.csv", "w", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(rows)
+  results.save_csv(folder / "summary.csv", rows)
   out = tmp_path / "t.md"
   assert cli.main(["table", str(folder), str(tmaze_sweep), "--out", str(out)]) == 0
   text = out.read_text()
@@ -369,8 +366,10 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
     success = f"{float(r['success_own_last_quarter']):.2f} {r['success_own_ci95']}"
     assert success in line and f"{float(r['step_length_last_quarter']):.1f}" in line
     assert (f"**{success}**" in line) == (r is best), line
-  assert "still rising" in lines[rows[1]["label"]] and "2 seeds untrained" in lines[rows[2]["label"]]
-  verdicts = [r for r in csv.DictReader(open(folder / "claims.csv")) if r["comparison"] == "VERDICT"]
+  assert "still rising" in lines[rows[1]["label"]]
+  assert "2 seeds untrained" in lines[rows[2]["label"]]
+  verdicts = [r for r in csv.DictReader(open(folder / "claims.csv"))
+              if r["comparison"] == "VERDICT"]
   claim1 = next(r for r in verdicts if r["claim"] == "1")
   row1 = next(line for line in text.splitlines() if line.startswith("| 1. "))
   assert row1.count(claim1["outcome"]) == 2 and "provisional" in row1  # 5 seeds, both folders
@@ -381,10 +380,7 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
   assert cli.main(["table", str(tmp_path / "nope")]) == 2
   assert "no summary.csv" in capsys.readouterr().err
   rows[0]["episodes_mean"] = str(float(rows[0]["episodes_mean"]) + 1)  # stale: another run's
-  with open(folder / "summary.csv", "w", newline="") as f:
-    w = csv.DictWriter(f, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(rows)
+  results.save_csv(folder / "summary.csv", rows)
   assert cli.main(["table", str(folder)]) == 2
   assert "summary.csv is not that of agents.partial.npz" in capsys.readouterr().err
 

@@ -37,13 +37,19 @@ def _rows(folder: pathlib.Path, name: str, columns: tuple[str, ...]) -> list[dic
   return rows
 
 
-def _check_current(folder: pathlib.Path, rows: list[dict]) -> None:
-  """summary.csv is derived from agents.npz: its configurations, seeds and episode counts
-  must be those of the agents beside it, else it is stale (a merge or rerun not redrawn)."""
+def _agents_path(folder: pathlib.Path) -> pathlib.Path:
+  """The folder's agents.npz, or an interrupted run's agents.partial.npz."""
   path = next((folder / n for n in ("agents.npz", "agents.partial.npz")
                if (folder / n).is_file()), None)
   if path is None:
     raise TableError(f"{folder}: no agents.npz beside summary.csv (nor agents.partial.npz)")
+  return path
+
+
+def _check_current(folder: pathlib.Path, rows: list[dict]) -> None:
+  """summary.csv is derived from agents.npz: its configurations, seeds and episode counts
+  must be those of the agents beside it, else it is stale (a merge or rerun not redrawn)."""
+  path = _agents_path(folder)
   with np.load(path) as f:
     labels, count = f["labels"].astype(str), f["count"]
   ours = {r["label"]: (int(r["seeds"]), float(r["episodes_mean"])) for r in rows}
@@ -124,9 +130,9 @@ def tables(folders) -> str:
   """Both tables: each folder's configurations, then the claims across the folders."""
   parts = []
   for f in map(pathlib.Path, folders):
-    stopped = ((f / "agents.partial.npz").is_file() and not (f / "agents.npz").is_file())
+    table = configuration_table(f)
     note = ("an interrupted run (agents.partial.npz): its numbers are those of the steps it "
-            "ran\n\n" if stopped else "")
-    parts.append(f"### {f.name}\n\n{note}{configuration_table(f)}")
+            "ran\n\n" if _agents_path(f).name == "agents.partial.npz" else "")
+    parts.append(f"### {f.name}\n\n{note}{table}")
   parts.append(f"### Claims\n\n{verdict_table(folders)}")
   return "\n\n".join(parts) + "\n"

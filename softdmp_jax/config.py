@@ -296,7 +296,8 @@ def load_spec(path: str | pathlib.Path, overrides: list[str] = (),
 # Keys a maze sweep's saved config.json (a results folder's, a checkpoint's) may lack, having
 # been written before the key existed, each with the value every run without it had: such a
 # file reads as having that value, and merges with a run that states it.
-ABSENT_MEANS = {"env": {"solver": "newton", "solver_loop": "while", "ls_unroll": 0},
+ABSENT_MEANS = {"env": {"solver": "newton", "solver_loop": "while", "ls_unroll": 0,
+                        "cholesky": "library"},
                 "learning": {"first_seed": 0, "keep_checkpoint": False,
                              "updates_per_step": 1}}
 

@@ -232,15 +232,18 @@ def test_fixed_trip_solver_loop_keeps_the_trajectory(env):
   """solver_loop="fixed" (envs.fixed_trips) runs MJX's own solver iterations as a masked scan
   of `iterations` trips, here with the line search unrolled (ls_unroll): on the wall-pressing
   path it gives the while loop's poses and the same contacts at every step, and MJX's solve
-  still has the one while loop it replaces."""
-  from softdmp_jax.envs.fixed_trips import solve_while_loops
+  still has the one while loop it replaces and the two factorisation calls that
+  cholesky="unrolled" replaces (its accuracy: `softdmp bench env --accuracy`, docs/envs.md)."""
+  from softdmp_jax.envs.fixed_trips import solve_calls
   import mujoco.mjx as mjx
 
   fixed = make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
                    start_noise_xy=0.0, start_noise_heading=0.0, max_episode_steps=2000,
                    **SOLVERS["fixed_unroll"])
   data = mjx.forward(env.mjx_model, mjx.make_data(env.mjx_model))
-  assert solve_while_loops(env.mjx_model, data) == 1
+  calls = solve_calls(env.mjx_model, data)
+  assert calls["while_loop"] == 1 and calls["cho_factor"] >= 1
+  assert calls["cho_solve"] == calls["cho_factor"]
   rng = np.random.default_rng(0)
   actions = np.concatenate([np.full(160, 2), rng.integers(0, 5, 160)])
   ours, ref = mjx_roller(fixed)(actions), mjx_roller(env)(actions)
@@ -248,6 +251,31 @@ def test_fixed_trip_solver_loop_keeps_the_trajectory(env):
   assert touched.sum() > 50
   np.testing.assert_array_equal(touched, np.asarray(ref.info["collision"]))
   np.testing.assert_allclose(np.asarray(ours.data.qpos), np.asarray(ref.data.qpos), atol=1e-5)
+
+
+def test_unrolled_cholesky_against_float64_numpy():
+  """cholesky_unrolled and cho_solve_unrolled (the maze solver's cholesky="unrolled") against
+  NumPy's float64 factor and solve on random SPD matrices of the sizes they serve, batched
+  and under jit; a matrix that is not positive definite gives NaN, and sizes past the
+  written-out limit are refused."""
+  from softdmp_jax.envs.fixed_trips import (UNROLLED_CHOLESKY_MAX_N, cho_solve_unrolled,
+                                            cholesky_unrolled)
+  rng = np.random.default_rng(0)
+  for n in (1, 3, UNROLLED_CHOLESKY_MAX_N):
+    g = rng.normal(size=(64, n, n))
+    a = g @ np.swapaxes(g, -1, -2) + 0.1 * np.eye(n)
+    b = rng.normal(size=(64, n))
+    factor, x = jax.jit(lambda a, b: (cholesky_unrolled(a), cho_solve_unrolled(
+        cholesky_unrolled(a), b)))(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
+    ref = np.linalg.cholesky(a)
+    np.testing.assert_allclose(np.asarray(factor), ref, rtol=1e-4, atol=1e-4 * np.abs(ref).max())
+    assert np.all(np.triu(np.asarray(factor), 1) == 0)
+    xref = np.linalg.solve(a, b[..., None])[..., 0]
+    err = np.abs(np.asarray(x) - xref).max(-1) / np.abs(xref).max(-1)
+    assert np.all(err < 1e-5 * np.linalg.cond(a)), (n, err.max())  # float32's eps x cond
+  assert np.isnan(np.asarray(cholesky_unrolled(jnp.asarray([[1.0, 2.0], [2.0, 1.0]])))).any()
+  with pytest.raises(ValueError, match="n <="):
+    cholesky_unrolled(jnp.eye(UNROLLED_CHOLESKY_MAX_N + 1))
 
 
 def test_collision_flag_iff_touching(env):

@@ -140,7 +140,7 @@ def measure(setup: Setup) -> tuple[dict, Prepared]:
   row = {**setup.info, "agents": agents, "steps": steps, "buffer_size": cfg.buffer_size,
          "conv": resolve_conv(cfg.conv), "ls_iterations": o.ls_iterations,
          "iterations": o.iterations, "tolerance": o.tolerance, "solver_loop": o.solver_loop,
-         "ls_unroll": o.ls_unroll, "physics_solver": o.solver,
+         "ls_unroll": o.ls_unroll, "cholesky": o.cholesky, "physics_solver": o.solver,
          "max_contacts": o.max_contacts, "timestep": o.timestep, "substeps": o.substeps,
          "robots": cfg.robots,
          "init_s": init_s, "compile_s": compile_s,

@@ -190,7 +190,8 @@ def main(args, spec=None) -> int:
         r = measure(env, b, steps, profile_dir=args.profile if traced else None)
         r["sensors"], r["solver"] = sensors_name, solver
         r["physics"] = {k: getattr(env.options, k) for k in (
-            "solver", "solver_loop", "iterations", "ls_iterations", "ls_unroll", "tolerance",
+            "solver", "solver_loop", "iterations", "ls_iterations", "ls_unroll", "cholesky",
+            "tolerance",
             "max_contacts", "timestep")}
         base = next((x for x in rows if x["sensors"] == sensors_name and x["batch"] == b), None)
         if base is not None:

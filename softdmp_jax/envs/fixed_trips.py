@@ -13,9 +13,17 @@ compiles, so the loop never returns to the host and can sit inside a CUDA graph.
 that the batch always pays n iterations, where the while loop stops when the slowest robot
 converges. With n = MazeOptions.iterations the loop's own cap ends it no later than before.
 
+`unrolled_cholesky` replaces the Newton step's `jax.scipy.linalg.cho_factor` / `cho_solve` of
+the nv x nv Hessian. The maze robot has nv = 3, and on a GPU each factorisation is a cuSolver
+potrf and two cuBLAS trsm calls with their batch-pointer kernels, once per Newton iteration and
+substep, each a separate launch that also splits the fused kernels around it. Written out as
+the Cholesky-Banachiewicz recurrence on scalars (`cholesky_unrolled`, `cho_solve_unrolled`),
+the same arithmetic becomes elementwise code that XLA fuses with its neighbours.
+
 Only the name `jax` inside `mujoco.mjx._src.solver` is swapped while a step is traced, and
-only its `lax.while_loop`: MJX's solver code runs unchanged. `solve_while_loops` counts how
-many while loops one solve traces, so a test notices if MJX's solver changes shape.
+only its `lax.while_loop`, `lax.scan` and `scipy.linalg.cho_factor` / `cho_solve`: MJX's solver
+code runs unchanged. `solve_calls` counts the while loops and factorisations one solve traces,
+so a test notices if MJX's solver changes shape.
 """
 from __future__ import annotations
 
@@ -39,6 +47,68 @@ def masked_scan_loop(cond_fun, body_fun, init_val, trips: int):
   return jax.lax.scan(trip, init_val, None, length=trips)[0]
 
 
+# beyond this size the written-out recurrence (n^3 / 6 scalar products) stops paying for itself
+UNROLLED_CHOLESKY_MAX_N = 8
+
+
+def cholesky_unrolled(a: jax.Array) -> jax.Array:
+  """The lower Cholesky factor L of a symmetric positive-definite [..., n, n] matrix, a = L L^T,
+  by the Cholesky-Banachiewicz recurrence on scalars, for n <= UNROLLED_CHOLESKY_MAX_N:
+  L_jj = sqrt(a_jj - sum_k<j L_jk^2), L_ij = (a_ij - sum_k<j L_ik L_jk) / L_jj (i > j).
+  Like LAPACK's potrf it reads the lower triangle; a matrix that is not positive definite gives
+  NaN, as jax.scipy's factor does on every backend."""
+  n = a.shape[-1]
+  if a.shape[-2:] != (n, n) or not 1 <= n <= UNROLLED_CHOLESKY_MAX_N:
+    raise ValueError(f"cholesky_unrolled takes [..., n, n] with n <= "
+                     f"{UNROLLED_CHOLESKY_MAX_N}, got shape {a.shape}")
+  el = [[None] * n for _ in range(n)]
+  for j in range(n):
+    diag = a[..., j, j] - sum((el[j][k] * el[j][k] for k in range(j)), 0.0)
+    el[j][j] = jax.numpy.sqrt(diag)
+    for i in range(j + 1, n):
+      el[i][j] = (a[..., i, j] - sum((el[i][k] * el[j][k] for k in range(j)), 0.0)) / el[j][j]
+  zero = jax.numpy.zeros_like(a[..., 0, 0])
+  return jax.numpy.stack([jax.numpy.stack([el[i][j] if j <= i else zero for j in range(n)], -1)
+                          for i in range(n)], -2)
+
+
+def cho_solve_unrolled(factor: jax.Array, b: jax.Array) -> jax.Array:
+  """x with (L L^T) x = b for the factor L of `cholesky_unrolled` and b [..., n]: forward
+  substitution L y = b, then back substitution L^T x = y, on scalars."""
+  n = factor.shape[-1]
+  if b.shape[-1] != n:
+    raise ValueError(f"cho_solve_unrolled: factor {factor.shape} and b {b.shape} differ in n")
+  y = [None] * n
+  for i in range(n):
+    y[i] = (b[..., i] - sum((factor[..., i, k] * y[k] for k in range(i)), 0.0)) / factor[..., i, i]
+  x = [None] * n
+  for i in reversed(range(n)):
+    x[i] = (y[i] - sum((factor[..., k, i] * x[k] for k in range(i + 1, n)), 0.0)
+            ) / factor[..., i, i]
+  return jax.numpy.stack(x, -1)
+
+
+class _UnrolledFactor(tuple):
+  """(L, lower) from `_cho_factor`, marked so that `_cho_solve` only takes its own factors."""
+
+
+def _cho_factor(a, lower=False, overwrite_a=False, check_finite=True):
+  del lower, overwrite_a, check_finite  # the factor is always L; _cho_solve reads it as such
+  if a.shape[-1] > UNROLLED_CHOLESKY_MAX_N:
+    return jax.scipy.linalg.cho_factor(a)
+  return _UnrolledFactor((cholesky_unrolled(a), True))
+
+
+def _cho_solve(c_and_lower, b, overwrite_b=False, check_finite=True):
+  del overwrite_b, check_finite
+  if not isinstance(c_and_lower, _UnrolledFactor):
+    return jax.scipy.linalg.cho_solve(c_and_lower, b)
+  factor, _ = c_and_lower
+  if b.ndim != 1:
+    raise ValueError(f"the unrolled cho_solve takes one right-hand side, got shape {b.shape}")
+  return cho_solve_unrolled(factor, b)
+
+
 class _Lax(types.SimpleNamespace):
   def __getattr__(self, name):  # everything but the names given is jax.lax's own
     return getattr(jax.lax, name)
@@ -49,13 +119,25 @@ class _Jax(types.SimpleNamespace):
     return getattr(jax, name)
 
 
+class _Linalg(types.SimpleNamespace):
+  def __getattr__(self, name):
+    return getattr(jax.scipy.linalg, name)
+
+
+class _Scipy(types.SimpleNamespace):
+  def __getattr__(self, name):
+    return getattr(jax.scipy, name)
+
+
 @contextlib.contextmanager
-def fixed_trips(trips: int | None, ls_unroll: int = 1):
+def fixed_trips(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool = False):
   """While tracing inside this block, MJX's solver loop runs exactly `trips` masked trips
   (None: its own while loop), and its line search, a `lax.scan` over `lax.cond` of
   ls_iterations trips, is unrolled `ls_unroll` trips per rolled iteration. On a GPU each trip
   of a rolled scan is a few small kernels plus copies of its carry, once per Newton
-  iteration and substep (docs/performance.md); unrolled trips are one straight run of code."""
+  iteration and substep (docs/performance.md); unrolled trips are one straight run of code.
+  unrolled_cholesky: the Newton step factors and solves with `cholesky_unrolled` and
+  `cho_solve_unrolled` instead of jax.scipy's library calls."""
   if trips is not None and trips < 1:
     raise ValueError(f"trips must be >= 1, got {trips}")
   if ls_unroll < 1:
@@ -64,27 +146,37 @@ def fixed_trips(trips: int | None, ls_unroll: int = 1):
       while_loop=(jax.lax.while_loop if trips is None else
                   lambda c, b, x: masked_scan_loop(c, b, x, trips)),
       scan=functools.partial(jax.lax.scan, unroll=ls_unroll))
+  extra = {}
+  if unrolled_cholesky:
+    extra["scipy"] = _Scipy(linalg=_Linalg(cho_factor=_cho_factor, cho_solve=_cho_solve))
   saved = _mjx_solver.jax
-  _mjx_solver.jax = _Jax(lax=lax)
+  _mjx_solver.jax = _Jax(lax=lax, **extra)
   try:
     yield
   finally:
     _mjx_solver.jax = saved
 
 
-def solve_while_loops(model, data) -> int:
-  """How many `lax.while_loop`s one trace of MJX's `solver.solve` makes (abstractly; nothing
-  runs). `fixed_trips` assumes exactly one: the iteration loop."""
-  calls = []
+def solve_calls(model, data) -> dict:
+  """How many `lax.while_loop`s and `scipy.linalg.cho_factor` / `cho_solve` calls one trace of
+  MJX's `solver.solve` makes (abstractly; nothing runs). `fixed_trips` assumes exactly one
+  while loop, the iteration loop, and that the Newton step factors its Hessian through those
+  two names."""
+  calls = {"while_loop": 0, "cho_factor": 0, "cho_solve": 0}
 
-  def counting(c, b, x):
-    calls.append(1)
-    return jax.lax.while_loop(c, b, x)
+  def counting(name, fn):
+    def counted(*args, **kwargs):
+      calls[name] += 1
+      return fn(*args, **kwargs)
+    return counted
 
+  linalg = _Linalg(cho_factor=counting("cho_factor", jax.scipy.linalg.cho_factor),
+                   cho_solve=counting("cho_solve", jax.scipy.linalg.cho_solve))
   saved = _mjx_solver.jax
-  _mjx_solver.jax = _Jax(lax=_Lax(while_loop=counting))
+  _mjx_solver.jax = _Jax(lax=_Lax(while_loop=counting("while_loop", jax.lax.while_loop)),
+                         scipy=_Scipy(linalg=linalg))
   try:
     jax.eval_shape(lambda d: _mjx_solver.solve(model, d), data)
   finally:
     _mjx_solver.jax = saved
-  return len(calls)
+  return calls

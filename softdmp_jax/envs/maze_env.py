@@ -72,6 +72,10 @@ class MazeOptions:
                             "robot of the batch converged) or fixed (always `iterations` "
                             "masked trips, no host round trip; envs.fixed_trips)",
                             one_of("while", "fixed"))
+  cholesky: str = option("library", "the Newton step's Cholesky of the nv x nv Hessian: library "
+                         "(jax.scipy's, cuSolver and cuBLAS calls on a GPU) or unrolled (the "
+                         "recurrence written out on scalars, fused with the code around it; "
+                         "envs.fixed_trips)", one_of("library", "unrolled"))
   max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
                              nonneg_int)
   substep_unroll: int = option(1, "lax.scan unroll of the physics substeps", positive_int)
@@ -289,8 +293,10 @@ class MazeEnv(Env):
     v, w = self._actions[action, 0], self._actions[action, 1]
     o = self.options
     unroll = o.ls_unroll or (o.ls_iterations if jax.default_backend() == "gpu" else 1)
-    solver_loop = (fixed_trips(o.iterations if o.solver_loop == "fixed" else None, unroll)
-                   if o.solver_loop == "fixed" or unroll > 1 else contextlib.nullcontext())
+    chol = o.cholesky == "unrolled"
+    solver_loop = (fixed_trips(o.iterations if o.solver_loop == "fixed" else None, unroll, chol)
+                   if o.solver_loop == "fixed" or unroll > 1 or chol
+                   else contextlib.nullcontext())
 
     def substep(d, _):
       th = d.qpos[2]

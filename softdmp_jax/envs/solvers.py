@@ -22,6 +22,10 @@ SOLVERS = {
     "unroll": dict(ls_unroll=20),
     "fixed_unroll": dict(solver_loop="fixed", ls_unroll=20),
     # fewer Newton trips of the fixed loop: its cost is per trip, converged or not
+    # the Newton step's 3x3 Cholesky written out on scalars (envs.fixed_trips), alone and with
+    # the fixed loop and unrolled search
+    "chol": dict(cholesky="unrolled"),
+    "fixed_unroll_chol": dict(solver_loop="fixed", ls_unroll=20, cholesky="unrolled"),
     "fixed_unroll_it4": dict(solver_loop="fixed", ls_unroll=20, iterations=4),
     "fixed_unroll_it2": dict(solver_loop="fixed", ls_unroll=20, iterations=2),
 }

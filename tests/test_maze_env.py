@@ -256,8 +256,8 @@ def test_fixed_trip_solver_loop_keeps_the_trajectory(env):
 def test_unrolled_cholesky_against_float64_numpy():
   """cholesky_unrolled and cho_solve_unrolled (the maze solver's cholesky="unrolled") against
   NumPy's float64 factor and solve on random SPD matrices of the sizes they serve, batched
-  and under jit; a matrix that is not positive definite gives NaN, and sizes past the
-  written-out limit are refused."""
+  and under jit; in jax.scipy's (factor, lower) contract either way round; a matrix that is
+  not positive definite gives NaN, and sizes past the written-out limit are refused."""
   from softdmp_jax.envs.fixed_trips import (UNROLLED_CHOLESKY_MAX_N, cho_solve_unrolled,
                                             cholesky_unrolled)
   rng = np.random.default_rng(0)
@@ -273,6 +273,17 @@ def test_unrolled_cholesky_against_float64_numpy():
     xref = np.linalg.solve(a, b[..., None])[..., 0]
     err = np.abs(np.asarray(x) - xref).max(-1) / np.abs(xref).max(-1)
     assert np.all(err < 1e-5 * np.linalg.cond(a)), (n, err.max())  # float32's eps x cond
+  # MJX keeps a factor in Data and solves with it elsewhere: jax.scipy's (c, lower) contract
+  from softdmp_jax.envs.fixed_trips import _cho_factor, _cho_solve
+  a3, b3 = jnp.asarray(a[0], jnp.float32), jnp.asarray(b[:3, :a.shape[-1]].T, jnp.float32)
+  for lower in (False, True):
+    ours, lib = _cho_factor(a3, lower), jax.scipy.linalg.cho_factor(a3, lower)
+    assert ours[1] == lib[1]
+    np.testing.assert_allclose(np.asarray(ours[0]), np.asarray(lib[0]), rtol=1e-4, atol=1e-5)
+    for rhs in (b3[:, 0], b3):  # b [n] and [n, k]
+      want = jax.scipy.linalg.cho_solve(lib, rhs)
+      for got in (_cho_solve(ours, rhs), _cho_solve(lib, rhs)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-3, atol=1e-4)
   assert np.isnan(np.asarray(cholesky_unrolled(jnp.asarray([[1.0, 2.0], [2.0, 1.0]])))).any()
   with pytest.raises(ValueError, match="n <="):
     cholesky_unrolled(jnp.eye(UNROLLED_CHOLESKY_MAX_N + 1))

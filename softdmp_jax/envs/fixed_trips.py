@@ -13,17 +13,22 @@ compiles, so the loop never returns to the host and can sit inside a CUDA graph.
 that the batch always pays n iterations, where the while loop stops when the slowest robot
 converges. With n = MazeOptions.iterations the loop's own cap ends it no later than before.
 
-`unrolled_cholesky` replaces the Newton step's `jax.scipy.linalg.cho_factor` / `cho_solve` of
-the nv x nv Hessian. The maze robot has nv = 3, and on a GPU each factorisation is a cuSolver
-potrf and two cuBLAS trsm calls with their batch-pointer kernels, once per Newton iteration and
-substep, each a separate launch that also splits the fused kernels around it. Written out as
-the Cholesky-Banachiewicz recurrence on scalars (`cholesky_unrolled`, `cho_solve_unrolled`),
-the same arithmetic becomes elementwise code that XLA fuses with its neighbours.
+`unrolled_cholesky` replaces MJX's `jax.scipy.linalg.cho_factor` / `cho_solve` of nv x nv
+matrices: the Newton step's Hessian (once per solver iteration), the mass matrix (`smooth`) and
+the implicit integrator's (`forward`), 11 factorisations per substep of the maze robot. It has
+nv = 3, and on a GPU each is a cuSolver potrf and two cuBLAS trsm calls with their
+batch-pointer kernels, separate launches that also split the fused kernels around them (and a
+third of the env benchmark's device time, docs/performance.md). Written out as the
+Cholesky-Banachiewicz recurrence on scalars (`cholesky_unrolled`, `cho_solve_unrolled`), the
+same arithmetic becomes elementwise code that XLA fuses with its neighbours. The replacements
+keep jax.scipy's conventions, (factor, lower) with zeros in the other triangle, so a factor
+one of them made (MJX keeps the mass matrix's in `Data`) reads the same with either.
 
-Only the name `jax` inside `mujoco.mjx._src.solver` is swapped while a step is traced, and
-only its `lax.while_loop`, `lax.scan` and `scipy.linalg.cho_factor` / `cho_solve`: MJX's solver
-code runs unchanged. `solve_calls` counts the while loops and factorisations one solve traces,
-so a test notices if MJX's solver changes shape.
+Only the name `jax` inside `mujoco.mjx._src.solver` (its `lax.while_loop`, `lax.scan` and
+`scipy.linalg.cho_factor` / `cho_solve`) and, for the factorisations, inside `smooth` and
+`forward` is swapped while a step is traced: MJX's code runs unchanged. `solve_calls` counts the
+while loops and factorisations one solve traces, so a test notices if MJX's solver changes
+shape.
 """
 from __future__ import annotations
 
@@ -32,6 +37,8 @@ import functools
 import types
 
 import jax
+from mujoco.mjx._src import forward as _mjx_forward
+from mujoco.mjx._src import smooth as _mjx_smooth
 from mujoco.mjx._src import solver as _mjx_solver
 
 
@@ -73,8 +80,8 @@ def cholesky_unrolled(a: jax.Array) -> jax.Array:
 
 
 def cho_solve_unrolled(factor: jax.Array, b: jax.Array) -> jax.Array:
-  """x with (L L^T) x = b for the factor L of `cholesky_unrolled` and b [..., n]: forward
-  substitution L y = b, then back substitution L^T x = y, on scalars."""
+  """x with (L L^T) x = b for a lower factor L [..., n, n] (`cholesky_unrolled`'s) and b
+  [..., n]: forward substitution L y = b, then back substitution L^T x = y, on scalars."""
   n = factor.shape[-1]
   if b.shape[-1] != n:
     raise ValueError(f"cho_solve_unrolled: factor {factor.shape} and b {b.shape} differ in n")
@@ -88,25 +95,22 @@ def cho_solve_unrolled(factor: jax.Array, b: jax.Array) -> jax.Array:
   return jax.numpy.stack(x, -1)
 
 
-class _UnrolledFactor(tuple):
-  """(L, lower) from `_cho_factor`, marked so that `_cho_solve` only takes its own factors."""
-
-
 def _cho_factor(a, lower=False, overwrite_a=False, check_finite=True):
-  del lower, overwrite_a, check_finite  # the factor is always L; _cho_solve reads it as such
-  if a.shape[-1] > UNROLLED_CHOLESKY_MAX_N:
-    return jax.scipy.linalg.cho_factor(a)
-  return _UnrolledFactor((cholesky_unrolled(a), True))
+  """jax.scipy.linalg.cho_factor's contract: (L, True) or (U = L^T, False), zeros in the other
+  triangle, from the triangle it names."""
+  if a.ndim != 2 or a.shape[-1] > UNROLLED_CHOLESKY_MAX_N:
+    return jax.scipy.linalg.cho_factor(a, lower, overwrite_a, check_finite)
+  factor = cholesky_unrolled(a if lower else a.T)
+  return (factor, True) if lower else (factor.T, False)
 
 
 def _cho_solve(c_and_lower, b, overwrite_b=False, check_finite=True):
-  del overwrite_b, check_finite
-  if not isinstance(c_and_lower, _UnrolledFactor):
-    return jax.scipy.linalg.cho_solve(c_and_lower, b)
-  factor, _ = c_and_lower
-  if b.ndim != 1:
-    raise ValueError(f"the unrolled cho_solve takes one right-hand side, got shape {b.shape}")
-  return cho_solve_unrolled(factor, b)
+  """jax.scipy.linalg.cho_solve's contract for b [n] or [n, k]."""
+  c, lower = c_and_lower
+  if c.ndim != 2 or c.shape[-1] > UNROLLED_CHOLESKY_MAX_N or b.ndim not in (1, 2):
+    return jax.scipy.linalg.cho_solve(c_and_lower, b, overwrite_b, check_finite)
+  factor = c if lower else c.T
+  return cho_solve_unrolled(factor, b) if b.ndim == 1 else cho_solve_unrolled(factor, b.T).T
 
 
 class _Lax(types.SimpleNamespace):
@@ -136,8 +140,8 @@ def fixed_trips(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool =
   ls_iterations trips, is unrolled `ls_unroll` trips per rolled iteration. On a GPU each trip
   of a rolled scan is a few small kernels plus copies of its carry, once per Newton
   iteration and substep (docs/performance.md); unrolled trips are one straight run of code.
-  unrolled_cholesky: the Newton step factors and solves with `cholesky_unrolled` and
-  `cho_solve_unrolled` instead of jax.scipy's library calls."""
+  unrolled_cholesky: MJX's solver, mass matrix and implicit integrator factor and solve with
+  `cholesky_unrolled` and `cho_solve_unrolled` instead of jax.scipy's library calls."""
   if trips is not None and trips < 1:
     raise ValueError(f"trips must be >= 1, got {trips}")
   if ls_unroll < 1:
@@ -146,15 +150,19 @@ def fixed_trips(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool =
       while_loop=(jax.lax.while_loop if trips is None else
                   lambda c, b, x: masked_scan_loop(c, b, x, trips)),
       scan=functools.partial(jax.lax.scan, unroll=ls_unroll))
-  extra = {}
+  swapped = {_mjx_solver: dict(lax=lax)}
   if unrolled_cholesky:
-    extra["scipy"] = _Scipy(linalg=_Linalg(cho_factor=_cho_factor, cho_solve=_cho_solve))
-  saved = _mjx_solver.jax
-  _mjx_solver.jax = _Jax(lax=lax, **extra)
+    scipy = _Scipy(linalg=_Linalg(cho_factor=_cho_factor, cho_solve=_cho_solve))
+    for module in (_mjx_solver, _mjx_smooth, _mjx_forward):
+      swapped.setdefault(module, {})["scipy"] = scipy
+  saved = {module: module.jax for module in swapped}
+  for module, names in swapped.items():
+    module.jax = _Jax(**names)
   try:
     yield
   finally:
-    _mjx_solver.jax = saved
+    for module, name in saved.items():
+      module.jax = name
 
 
 def solve_calls(model, data) -> dict:

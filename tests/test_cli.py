@@ -425,7 +425,8 @@ def test_a_saved_config_without_the_keys_added_since_reads_as_their_earlier_valu
   from softdmp_jax.config import ABSENT_MEANS
 
   cfg = load_config("umaze_fast_grid", ["env.solver='newton'", "env.solver_loop='while'",
-                                        "env.ls_unroll=0", "learning.updates_per_step=1"])
+                                        "env.ls_unroll=0", "env.cholesky='library'",
+                                        "learning.updates_per_step=1"])
   stated = saved_spec(cfg, "config.json")
   old = {**cfg, **{s: {k: v for k, v in cfg[s].items() if k not in keys}
                    for s, keys in ABSENT_MEANS.items()}}

@@ -87,7 +87,8 @@ def cho_solve_unrolled(factor: jax.Array, b: jax.Array) -> jax.Array:
     raise ValueError(f"cho_solve_unrolled: factor {factor.shape} and b {b.shape} differ in n")
   y = [None] * n
   for i in range(n):
-    y[i] = (b[..., i] - sum((factor[..., i, k] * y[k] for k in range(i)), 0.0)) / factor[..., i, i]
+    y[i] = (b[..., i] - sum((factor[..., i, k] * y[k] for k in range(i)), 0.0)
+            ) / factor[..., i, i]
   x = [None] * n
   for i in reversed(range(n)):
     x[i] = (y[i] - sum((factor[..., k, i] * x[k] for k in range(i + 1, n)), 0.0)

@@ -72,10 +72,11 @@ class MazeOptions:
                             "robot of the batch converged) or fixed (always `iterations` "
                             "masked trips, no host round trip; envs.fixed_trips)",
                             one_of("while", "fixed"))
-  cholesky: str = option("library", "the Newton step's Cholesky of the nv x nv Hessian: library "
-                         "(jax.scipy's, cuSolver and cuBLAS calls on a GPU) or unrolled (the "
-                         "recurrence written out on scalars, fused with the code around it; "
-                         "envs.fixed_trips)", one_of("library", "unrolled"))
+  cholesky: str = option("library", "MJX's Cholesky factorisations of nv x nv matrices (mass "
+                         "matrix, implicit integrator, Newton step): library (jax.scipy's, "
+                         "cuSolver and cuBLAS calls on a GPU) or unrolled (written out on "
+                         "scalars, fused with the code around it; envs.fixed_trips)",
+                         one_of("library", "unrolled"))
   max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
                              nonneg_int)
   substep_unroll: int = option(1, "lax.scan unroll of the physics substeps", positive_int)

@@ -14,7 +14,7 @@ LAYERS = [
     # 0: facts, types and tools with no model in them
     ["options", "spec", "random", "interrupts", "operators", "results", "episodes",
      "parallel", "distributed", "policies", "envs.layout", "envs.base", "envs.sensors",
-     "envs.solvers", "envs.fixed_trips", "deep.networks", "deep.replay", "bench.profiling",
+     "envs.solvers", "envs.solver_patches", "deep.networks", "deep.replay", "bench.profiling",
      "bench.speed_table", "analysis.stats"],
     # 1: the environments and learners
     ["envs", "tabular", "deep.agent", "checkpoint", "plots"],

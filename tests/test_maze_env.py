@@ -229,12 +229,12 @@ def test_fast_solver_keeps_the_trajectory(env, reset, step):
 
 @pytest.mark.slow
 def test_fixed_trip_solver_loop_keeps_the_trajectory(env):
-  """solver_loop="fixed" (envs.fixed_trips) runs MJX's own solver iterations as a masked scan
+  """solver_loop="fixed" (envs.solver_patches) runs MJX's own solver iterations as a masked scan
   of `iterations` trips, here with the line search unrolled (ls_unroll): on the wall-pressing
   path it gives the while loop's poses and the same contacts at every step, and MJX's solve
   still has the one while loop it replaces and the two factorisation calls that
   cholesky="unrolled" replaces (its accuracy: `softdmp bench env --accuracy`, docs/envs.md)."""
-  from softdmp_jax.envs.fixed_trips import solve_calls
+  from softdmp_jax.envs.solver_patches import solve_calls
   import mujoco.mjx as mjx
 
   fixed = make_env("umaze", image_size=None, obs_keys=("lidar", "pose", "goal"),
@@ -254,18 +254,18 @@ def test_fixed_trip_solver_loop_keeps_the_trajectory(env):
 
 
 def test_unrolled_cholesky_against_float64_numpy():
-  """cholesky_unrolled and cho_solve_unrolled (the maze solver's cholesky="unrolled") against
+  """cholesky_unrolled and cholesky_solve_unrolled (the maze solver's cholesky="unrolled") against
   NumPy's float64 factor and solve on random SPD matrices of the sizes they serve, batched
   and under jit; in jax.scipy's (factor, lower) contract either way round; a matrix that is
   not positive definite gives NaN, and sizes past the written-out limit are refused."""
-  from softdmp_jax.envs.fixed_trips import (UNROLLED_CHOLESKY_MAX_N, cho_solve_unrolled,
-                                            cholesky_unrolled)
+  from softdmp_jax.envs.solver_patches import (UNROLLED_CHOLESKY_MAX_N, cholesky_unrolled,
+                                               cholesky_solve_unrolled)
   rng = np.random.default_rng(0)
   for n in (1, 3, UNROLLED_CHOLESKY_MAX_N):
     g = rng.normal(size=(64, n, n))
     a = g @ np.swapaxes(g, -1, -2) + 0.1 * np.eye(n)
     b = rng.normal(size=(64, n))
-    factor, x = jax.jit(lambda a, b: (cholesky_unrolled(a), cho_solve_unrolled(
+    factor, x = jax.jit(lambda a, b: (cholesky_unrolled(a), cholesky_solve_unrolled(
         cholesky_unrolled(a), b)))(jnp.asarray(a, jnp.float32), jnp.asarray(b, jnp.float32))
     ref = np.linalg.cholesky(a)
     np.testing.assert_allclose(np.asarray(factor), ref, rtol=1e-4, atol=1e-4 * np.abs(ref).max())
@@ -274,15 +274,15 @@ def test_unrolled_cholesky_against_float64_numpy():
     err = np.abs(np.asarray(x) - xref).max(-1) / np.abs(xref).max(-1)
     assert np.all(err < 1e-5 * np.linalg.cond(a)), (n, err.max())  # float32's eps x cond
   # MJX keeps a factor in Data and solves with it elsewhere: jax.scipy's (c, lower) contract
-  from softdmp_jax.envs.fixed_trips import _cho_factor, _cho_solve
+  from softdmp_jax.envs.solver_patches import cho_factor, cho_solve
   a3, b3 = jnp.asarray(a[0], jnp.float32), jnp.asarray(b[:3, :a.shape[-1]].T, jnp.float32)
   for lower in (False, True):
-    ours, lib = _cho_factor(a3, lower), jax.scipy.linalg.cho_factor(a3, lower)
+    ours, lib = cho_factor(a3, lower), jax.scipy.linalg.cho_factor(a3, lower)
     assert ours[1] == lib[1]
     np.testing.assert_allclose(np.asarray(ours[0]), np.asarray(lib[0]), rtol=1e-4, atol=1e-5)
     for rhs in (b3[:, 0], b3):  # b [n] and [n, k]
       want = jax.scipy.linalg.cho_solve(lib, rhs)
-      for got in (_cho_solve(ours, rhs), _cho_solve(lib, rhs)):
+      for got in (cho_solve(ours, rhs), cho_solve(lib, rhs)):
         np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-3, atol=1e-4)
   assert np.isnan(np.asarray(cholesky_unrolled(jnp.asarray([[1.0, 2.0], [2.0, 1.0]])))).any()
   with pytest.raises(ValueError, match="n <="):

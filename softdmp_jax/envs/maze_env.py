@@ -32,7 +32,7 @@ for _line in _probe.getvalue().splitlines():
 
 from softdmp_jax.envs import sensors
 from softdmp_jax.envs.base import Env, State, zero_metrics
-from softdmp_jax.envs.fixed_trips import fixed_trips
+from softdmp_jax.envs.solver_patches import patched_solver
 from softdmp_jax.options import (check_fields, each, finite, in_range, nonneg, nonneg_int, one_of,
                                  option, positive, positive_int, require)
 from softdmp_jax.envs.layout import (COLORS, GOAL_HEIGHT, GOAL_RADIUS, ROBOT, MazeLayout,
@@ -70,19 +70,19 @@ class MazeOptions:
                        "Newton and conjugate-gradient solvers)", one_of("newton", "cg"))
   solver_loop: str = option("while", "the solver's iteration loop: while (stop when every "
                             "robot of the batch converged) or fixed (always `iterations` "
-                            "masked trips, no host round trip; envs.fixed_trips)",
+                            "masked trips, no host round trip; envs.solver_patches)",
                             one_of("while", "fixed"))
   cholesky: str = option("library", "MJX's Cholesky factorisations of nv x nv matrices (mass "
                          "matrix, implicit integrator, Newton step): library (jax.scipy's, "
                          "cuSolver and cuBLAS calls on a GPU) or unrolled (written out on "
-                         "scalars, fused with the code around it; envs.fixed_trips)",
+                         "scalars, fused with the code around it; envs.solver_patches)",
                          one_of("library", "unrolled"))
   max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
                              nonneg_int)
   substep_unroll: int = option(1, "lax.scan unroll of the physics substeps", positive_int)
   ls_unroll: int = option(0, "lax.scan unroll of the solver's line search, trips per rolled "
                           "iteration (0: auto, its whole cap on a GPU, where it halves the "
-                          "fast task's step, and 1 elsewhere; envs.fixed_trips)", nonneg_int)
+                          "fast task's step, and 1 elsewhere; envs.solver_patches)", nonneg_int)
   n_beams: int = option(24, "lidar beams over 360 degrees (the LDS-01 has 360)",
                         in_range(1, 3600))
   lidar_min: float = option(0.12, "lidar's minimum range (m)", nonneg)
@@ -294,9 +294,10 @@ class MazeEnv(Env):
     v, w = self._actions[action, 0], self._actions[action, 1]
     o = self.options
     unroll = o.ls_unroll or (o.ls_iterations if jax.default_backend() == "gpu" else 1)
+    trips = o.iterations if o.solver_loop == "fixed" else None
     chol = o.cholesky == "unrolled"
-    solver_loop = (fixed_trips(o.iterations if o.solver_loop == "fixed" else None, unroll, chol)
-                   if o.solver_loop == "fixed" or unroll > 1 or chol
+    solver_loop = (patched_solver(trips, unroll, chol)
+                   if trips is not None or unroll > 1 or chol
                    else contextlib.nullcontext())
 
     def substep(d, _):

@@ -11,7 +11,7 @@ SOLVERS = {
     "ls20": dict(iterations=8, ls_iterations=20, tolerance=1e-6, max_contacts=4),
     "previous": dict(iterations=100, ls_iterations=20, tolerance=1e-8, max_contacts=0),
     "mujoco": dict(iterations=100, ls_iterations=50, tolerance=1e-8, max_contacts=0),
-    # the default's settings through a fixed-trip solver loop (envs.fixed_trips), MuJoCo's
+    # the default's settings through a fixed-trip solver loop (envs.solver_patches), MuJoCo's
     # conjugate-gradient solver, and both
     "fixed": dict(solver_loop="fixed"),
     "cg": dict(solver="cg"),
@@ -21,11 +21,11 @@ SOLVERS = {
     "rolled": dict(ls_unroll=1),
     "unroll": dict(ls_unroll=20),
     "fixed_unroll": dict(solver_loop="fixed", ls_unroll=20),
-    # fewer Newton trips of the fixed loop: its cost is per trip, converged or not
-    # the Newton step's 3x3 Cholesky written out on scalars (envs.fixed_trips), alone and with
-    # the fixed loop and unrolled search
+    # the 3x3 Cholesky factorisations written out on scalars (envs.solver_patches), alone and
+    # with the fixed loop and the unrolled search
     "chol": dict(cholesky="unrolled"),
     "fixed_unroll_chol": dict(solver_loop="fixed", ls_unroll=20, cholesky="unrolled"),
+    # fewer Newton trips of the fixed loop: its cost is per trip, converged or not
     "fixed_unroll_it4": dict(solver_loop="fixed", ls_unroll=20, iterations=4),
     "fixed_unroll_it2": dict(solver_loop="fixed", ls_unroll=20, iterations=2),
 }

@@ -1,4 +1,7 @@
-"""MJX's constraint solver with a fixed trip count (MazeOptions.solver_loop = "fixed").
+"""Three patches to MJX's physics code, each a MazeOptions setting, swapped in by
+`patched_solver` while a step is traced: a fixed trip count for the solver loop
+(`solver_loop = "fixed"`), an unrolled line search (`ls_unroll`) and Cholesky factorisations
+written out on scalars (`cholesky = "unrolled"`).
 
 MJX's `solver.solve` runs its Newton (or CG) iterations in a `lax.while_loop` whose condition
 is "below the iteration cap and not converged". Under `vmap` the loop runs until every robot
@@ -6,7 +9,7 @@ of the batch has converged, masking the ones that have; on a GPU, XLA copies the
 predicate to the host after every iteration to decide whether to launch the next one, so each
 physics substep waits on up to `iterations` device-to-host round trips.
 
-`fixed_trips(n)` makes that one loop a `lax.scan` of exactly n trips that applies the body
+`patched_solver(n)` makes that one loop a `lax.scan` of exactly n trips that applies the body
 only while the same condition holds. The result is the while loop's, robot by robot (a robot
 that has stopped keeps its state, as under `vmap`), but the trip count is known when XLA
 compiles, so the loop never returns to the host and can sit inside a CUDA graph. The price is
@@ -19,7 +22,7 @@ the implicit integrator's (`forward`), 11 factorisations per substep of the maze
 nv = 3, and on a GPU each is a cuSolver potrf and two cuBLAS trsm calls with their
 batch-pointer kernels, separate launches that also split the fused kernels around them (and a
 third of the env benchmark's device time, docs/performance.md). Written out as the
-Cholesky-Banachiewicz recurrence on scalars (`cholesky_unrolled`, `cho_solve_unrolled`), the
+Cholesky-Banachiewicz recurrence on scalars (`cholesky_unrolled`, `cholesky_solve_unrolled`), the
 same arithmetic becomes elementwise code that XLA fuses with its neighbours. The replacements
 keep jax.scipy's conventions, (factor, lower) with zeros in the other triangle, so a factor
 one of them made (MJX keeps the mass matrix's in `Data`) reads the same with either.
@@ -79,12 +82,12 @@ def cholesky_unrolled(a: jax.Array) -> jax.Array:
                           for i in range(n)], -2)
 
 
-def cho_solve_unrolled(factor: jax.Array, b: jax.Array) -> jax.Array:
+def cholesky_solve_unrolled(factor: jax.Array, b: jax.Array) -> jax.Array:
   """x with (L L^T) x = b for a lower factor L [..., n, n] (`cholesky_unrolled`'s) and b
   [..., n]: forward substitution L y = b, then back substitution L^T x = y, on scalars."""
   n = factor.shape[-1]
   if b.shape[-1] != n:
-    raise ValueError(f"cho_solve_unrolled: factor {factor.shape} and b {b.shape} differ in n")
+    raise ValueError(f"cholesky_solve_unrolled: factor {factor.shape} and b {b.shape} differ in n")
   y = [None] * n
   for i in range(n):
     y[i] = (b[..., i] - sum((factor[..., i, k] * y[k] for k in range(i)), 0.0)
@@ -96,22 +99,25 @@ def cho_solve_unrolled(factor: jax.Array, b: jax.Array) -> jax.Array:
   return jax.numpy.stack(x, -1)
 
 
-def _cho_factor(a, lower=False, overwrite_a=False, check_finite=True):
-  """jax.scipy.linalg.cho_factor's contract: (L, True) or (U = L^T, False), zeros in the other
-  triangle, from the triangle it names."""
+def cho_factor(a, lower=False, overwrite_a=False, check_finite=True):
+  """A drop-in jax.scipy.linalg.cho_factor through `cholesky_unrolled`: (L, True) or
+  (U = L^T, False), zeros in the other triangle, from the triangle it names."""
   if a.ndim != 2 or a.shape[-1] > UNROLLED_CHOLESKY_MAX_N:
     return jax.scipy.linalg.cho_factor(a, lower, overwrite_a, check_finite)
   factor = cholesky_unrolled(a if lower else a.T)
   return (factor, True) if lower else (factor.T, False)
 
 
-def _cho_solve(c_and_lower, b, overwrite_b=False, check_finite=True):
-  """jax.scipy.linalg.cho_solve's contract for b [n] or [n, k]."""
+def cho_solve(c_and_lower, b, overwrite_b=False, check_finite=True):
+  """A drop-in jax.scipy.linalg.cho_solve through `cholesky_solve_unrolled`, for b [n] or
+  [n, k] and a factor of either (this module's `cho_factor` or the library's)."""
   c, lower = c_and_lower
   if c.ndim != 2 or c.shape[-1] > UNROLLED_CHOLESKY_MAX_N or b.ndim not in (1, 2):
     return jax.scipy.linalg.cho_solve(c_and_lower, b, overwrite_b, check_finite)
   factor = c if lower else c.T
-  return cho_solve_unrolled(factor, b) if b.ndim == 1 else cho_solve_unrolled(factor, b.T).T
+  if b.ndim == 1:
+    return cholesky_solve_unrolled(factor, b)
+  return cholesky_solve_unrolled(factor, b.T).T
 
 
 class _Lax(types.SimpleNamespace):
@@ -135,14 +141,14 @@ class _Scipy(types.SimpleNamespace):
 
 
 @contextlib.contextmanager
-def fixed_trips(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool = False):
+def patched_solver(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool = False):
   """While tracing inside this block, MJX's solver loop runs exactly `trips` masked trips
   (None: its own while loop), and its line search, a `lax.scan` over `lax.cond` of
   ls_iterations trips, is unrolled `ls_unroll` trips per rolled iteration. On a GPU each trip
   of a rolled scan is a few small kernels plus copies of its carry, once per Newton
   iteration and substep (docs/performance.md); unrolled trips are one straight run of code.
   unrolled_cholesky: MJX's solver, mass matrix and implicit integrator factor and solve with
-  `cholesky_unrolled` and `cho_solve_unrolled` instead of jax.scipy's library calls."""
+  `cholesky_unrolled` and `cholesky_solve_unrolled` instead of jax.scipy's library calls."""
   if trips is not None and trips < 1:
     raise ValueError(f"trips must be >= 1, got {trips}")
   if ls_unroll < 1:
@@ -153,7 +159,7 @@ def fixed_trips(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool =
       scan=functools.partial(jax.lax.scan, unroll=ls_unroll))
   swapped = {_mjx_solver: dict(lax=lax)}
   if unrolled_cholesky:
-    scipy = _Scipy(linalg=_Linalg(cho_factor=_cho_factor, cho_solve=_cho_solve))
+    scipy = _Scipy(linalg=_Linalg(cho_factor=cho_factor, cho_solve=cho_solve))
     for module in (_mjx_solver, _mjx_smooth, _mjx_forward):
       swapped.setdefault(module, {})["scipy"] = scipy
   saved = {module: module.jax for module in swapped}
@@ -168,7 +174,7 @@ def fixed_trips(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool =
 
 def solve_calls(model, data) -> dict:
   """How many `lax.while_loop`s and `scipy.linalg.cho_factor` / `cho_solve` calls one trace of
-  MJX's `solver.solve` makes (abstractly; nothing runs). `fixed_trips` assumes exactly one
+  MJX's `solver.solve` makes (abstractly; nothing runs). `patched_solver` assumes exactly one
   while loop, the iteration loop, and that the Newton step factors its Hessian through those
   two names."""
   calls = {"while_loop": 0, "cho_factor": 0, "cho_solve": 0}

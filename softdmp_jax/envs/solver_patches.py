@@ -20,8 +20,8 @@ converges. With n = MazeOptions.iterations the loop's own cap ends it no later t
 matrices: the Newton step's Hessian (once per solver iteration), the mass matrix (`smooth`) and
 the implicit integrator's (`forward`), 11 factorisations per substep of the maze robot. It has
 nv = 3, and on a GPU each is a cuSolver potrf and two cuBLAS trsm calls with their
-batch-pointer kernels, separate launches that also split the fused kernels around them (and a
-third of the env benchmark's device time, docs/performance.md). Written out as the
+batch-pointer kernels, separate launches that also split the fused kernels around them (38% of
+the env benchmark's device time, docs/performance.md). Written out as the
 Cholesky-Banachiewicz recurrence on scalars (`cholesky_unrolled`, `cholesky_solve_unrolled`), the
 same arithmetic becomes elementwise code that XLA fuses with its neighbours. The replacements
 keep jax.scipy's conventions, (factor, lower) with zeros in the other triangle, so a factor

@@ -19,9 +19,8 @@ import numpy as np
 from softdmp_jax import plots, results
 from softdmp_jax.analysis import summaries
 from softdmp_jax.deep.agent import make_train
-from softdmp_jax.deep.sweep import grid_hparams
+from softdmp_jax.deep.sweep import build_env, grid_hparams
 from softdmp_jax.envs.layout import load_layout
-from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.envs.render import draw_top_down
 from softdmp_jax.parallel import lower_as_a_fresh_process
 from softdmp_jax.policies import acting_etas, behaviour_probs, sample_action
@@ -86,7 +85,7 @@ def _program(spec: Spec):
 
 def _build(spec: Spec, layout):
   lower_as_a_fresh_process()
-  env = make_env(layout, options=spec.env)
+  env = build_env(spec, [layout])
   net = make_train(env, spec.learner).network
 
   def run_all(params, hp, eta_act, start, keys):

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import types
 
 import jax
 from mujoco.mjx._src import forward as _mjx_forward
@@ -120,24 +119,40 @@ def cho_solve(c_and_lower, b, overwrite_b=False, check_finite=True):
   return cholesky_solve_unrolled(factor, b.T).T
 
 
-class _Lax(types.SimpleNamespace):
-  def __getattr__(self, name):  # everything but the names given is jax.lax's own
-    return getattr(jax.lax, name)
+class _Overlay:
+  """A module's namespace with some names replaced: `names` first, every other one `base`'s."""
+
+  def __init__(self, base, **names):
+    self._base = base
+    self.__dict__.update(names)
+
+  def __getattr__(self, name):  # called only for the names not replaced
+    if name == "_base":
+      raise AttributeError(name)
+    return getattr(self._base, name)
 
 
-class _Jax(types.SimpleNamespace):
-  def __getattr__(self, name):
-    return getattr(jax, name)
+def _jax_with(lax: dict | None = None, linalg: dict | None = None) -> _Overlay:
+  """`jax` with the given names of `jax.lax` and `jax.scipy.linalg` replaced."""
+  names = {}
+  if lax:
+    names["lax"] = _Overlay(jax.lax, **lax)
+  if linalg:
+    names["scipy"] = _Overlay(jax.scipy, linalg=_Overlay(jax.scipy.linalg, **linalg))
+  return _Overlay(jax, **names)
 
 
-class _Linalg(types.SimpleNamespace):
-  def __getattr__(self, name):
-    return getattr(jax.scipy.linalg, name)
-
-
-class _Scipy(types.SimpleNamespace):
-  def __getattr__(self, name):
-    return getattr(jax.scipy, name)
+@contextlib.contextmanager
+def _swapped(jax_of: dict):
+  """Inside the block, each MJX module's name `jax` is the namespace `jax_of` gives it."""
+  saved = {module: module.jax for module in jax_of}
+  for module, namespace in jax_of.items():
+    module.jax = namespace
+  try:
+    yield
+  finally:
+    for module, namespace in saved.items():
+      module.jax = namespace
 
 
 @contextlib.contextmanager
@@ -153,23 +168,15 @@ def patched_solver(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: boo
     raise ValueError(f"trips must be >= 1, got {trips}")
   if ls_unroll < 1:
     raise ValueError(f"ls_unroll must be >= 1, got {ls_unroll}")
-  lax = _Lax(
-      while_loop=(jax.lax.while_loop if trips is None else
-                  lambda c, b, x: masked_scan_loop(c, b, x, trips)),
-      scan=functools.partial(jax.lax.scan, unroll=ls_unroll))
-  swapped = {_mjx_solver: dict(lax=lax)}
-  if unrolled_cholesky:
-    scipy = _Scipy(linalg=_Linalg(cho_factor=cho_factor, cho_solve=cho_solve))
-    for module in (_mjx_solver, _mjx_smooth, _mjx_forward):
-      swapped.setdefault(module, {})["scipy"] = scipy
-  saved = {module: module.jax for module in swapped}
-  for module, names in swapped.items():
-    module.jax = _Jax(**names)
-  try:
+  lax = dict(while_loop=(jax.lax.while_loop if trips is None else
+                         lambda c, b, x: masked_scan_loop(c, b, x, trips)),
+             scan=functools.partial(jax.lax.scan, unroll=ls_unroll))
+  linalg = dict(cho_factor=cho_factor, cho_solve=cho_solve) if unrolled_cholesky else None
+  jax_of = {_mjx_solver: _jax_with(lax, linalg)}
+  if linalg:
+    jax_of.update({module: _jax_with(linalg=linalg) for module in (_mjx_smooth, _mjx_forward)})
+  with _swapped(jax_of):
     yield
-  finally:
-    for module, name in saved.items():
-      module.jax = name
 
 
 def solve_calls(model, data) -> dict:
@@ -185,13 +192,10 @@ def solve_calls(model, data) -> dict:
       return fn(*args, **kwargs)
     return counted
 
-  linalg = _Linalg(cho_factor=counting("cho_factor", jax.scipy.linalg.cho_factor),
-                   cho_solve=counting("cho_solve", jax.scipy.linalg.cho_solve))
-  saved = _mjx_solver.jax
-  _mjx_solver.jax = _Jax(lax=_Lax(while_loop=counting("while_loop", jax.lax.while_loop)),
-                         scipy=_Scipy(linalg=linalg))
-  try:
+  counted = _jax_with(
+      lax=dict(while_loop=counting("while_loop", jax.lax.while_loop)),
+      linalg=dict(cho_factor=counting("cho_factor", jax.scipy.linalg.cho_factor),
+                  cho_solve=counting("cho_solve", jax.scipy.linalg.cho_solve)))
+  with _swapped({_mjx_solver: counted}):
     jax.eval_shape(lambda d: _mjx_solver.solve(model, d), data)
-  finally:
-    _mjx_solver.jax = saved
   return calls

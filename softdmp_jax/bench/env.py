@@ -191,8 +191,7 @@ def main(args, spec=None) -> int:
         r["sensors"], r["solver"] = sensors_name, solver
         r["physics"] = {k: getattr(env.options, k) for k in (
             "solver", "solver_loop", "iterations", "ls_iterations", "ls_unroll", "cholesky",
-            "tolerance",
-            "max_contacts", "timestep")}
+            "tolerance", "max_contacts", "timestep")}
         base = next((x for x in rows if x["sensors"] == sensors_name and x["batch"] == b), None)
         if base is not None:
           r["vs_first_solver"] = r["env_steps_per_s"] / base["env_steps_per_s"]

@@ -196,8 +196,8 @@ def main(args, spec=None) -> int:
         if base is not None:
           r["vs_first_solver"] = r["env_steps_per_s"] / base["env_steps_per_s"]
         rows.append(r)
-        ratio = (f"; {base['env_steps_per_s'] / r['env_steps_per_s']:.2f}x slower than "
-                 f"{base['solver']}") if base is not None else ""
+        ratio = (f"; {r['vs_first_solver']:.2f}x the throughput of {base['solver']}"
+                 if base is not None else "")
         print(f"  {sensors_name:15s} {solver:8s} batch {b:6d}: {r['env_steps_per_s']:12.0f} "
               f"env-steps/s (compile {r['compile_s']:.1f} s, state "
               f"{r['state_bytes_per_env'] / 1e3:.1f} kB/env){ratio}", flush=True)

@@ -43,23 +43,26 @@ def rows() -> list[tuple[str, str, str, str]]:
                 f"({_device(tab)}, {r['all_devices']['speedup_vs_numpy']:.0f}x)",
                 f"{r['numpy']['agent_steps_per_s'] / 1e3:.1f} k agent-steps/s, Python loop",
                 "tabular_cpu.json"))
-  env_json = "env_gpu_h100_default_cg.json"
+  env_json = "env_gpu_h100_chol.json"
   env = _load(env_json)
   for sensors in ("lidar", "lidar+camera32"):
-    new = _row(env["rows"], sensors=sensors, solver="default")
-    old = _row(env["rows"], sensors=sensors, solver="rolled")
+    new = _row(env["rows"], sensors=sensors, solver="chol")
+    old = _row(env["rows"], sensors=sensors, solver="default")
+    if (new["physics"]["cholesky"], old["physics"]["cholesky"]) != ("unrolled", "library"):
+      raise ValueError(f"{env_json}: expected the unrolled Cholesky against the library's")
     out.append((f"MJX maze, {sensors.replace('camera32', '32x32 camera')}, batch "
                 f"{new['batch']:,}",
                 f"{new['env_steps_per_s'] / 1e6:.2f} M env-steps/s ({_device(env)})",
-                f"{old['env_steps_per_s'] / 1e6:.2f} M with the line search rolled; "
+                f"{old['env_steps_per_s'] / 1e6:.2f} M with jax.scipy's Cholesky calls; "
                 "Gazebo: 5 per robot", env_json))
-  paper_json = "agents_gpu_h100_255_unroll.json"
+  paper_json = "agents_gpu_h100_255_chol.json"
   paper = _load(paper_json)
-  new, old = _row(paper["rows"], solver="default"), _row(paper["rows"], solver="rolled")
+  new = _row(paper["rows"], solver="chol", cholesky="unrolled")
+  old = _row(paper["rows"], solver="default", cholesky="library")
   out.append((f"deep agents, the paper's configuration, {new['agents']} agents (camera + "
               "lidar, replay, one update a step)",
               f"{new['step_ms']:.1f} ms per batched step ({_device(paper)})",
-              f"{old['step_ms']:.1f} ms with the line search rolled "
+              f"{old['step_ms']:.1f} ms with jax.scipy's Cholesky calls "
               f"({new['step_ms'] / old['step_ms']:.2f}x the time)", paper_json))
   fast_json = "agents_gpu_h100_fig7_fast_umaze_ls.json"
   fast = _load(fast_json)
@@ -69,6 +72,15 @@ def rows() -> list[tuple[str, str, str, str]]:
               f"{new['step_ms']:.1f} ms per batched step ({_device(fast)})",
               f"{old['step_ms']:.1f} ms at the probes' line-search cap of 20 "
               f"({new['step_ms'] / old['step_ms']:.2f}x the time)", fast_json))
+  loop_json = "agents_gpu_h100_fig7_fast_umaze_chol.json"
+  loop = _load(loop_json)
+  new = _row(loop["rows"], solver="fixed_unroll_chol", solver_loop="fixed", cholesky="unrolled")
+  old = _row(loop["rows"], solver="default", solver_loop="while", cholesky="library")
+  out.append(("the same grid, fixed-trip solver loop and unrolled Cholesky "
+              "(`fig7/fast_three_room`'s physics)",
+              f"{new['step_ms']:.1f} ms per batched step ({_device(loop)})",
+              f"{old['step_ms']:.1f} ms with the grid's own physics "
+              f"({new['step_ms'] / old['step_ms']:.2f}x the time)", loop_json))
   return out
 
 

@@ -72,11 +72,11 @@ class MazeOptions:
                             "robot of the batch converged) or fixed (always `iterations` "
                             "masked trips, no host round trip; envs.solver_patches)",
                             one_of("while", "fixed"))
-  cholesky: str = option("library", "MJX's Cholesky factorisations of nv x nv matrices (mass "
-                         "matrix, implicit integrator, Newton step): library (jax.scipy's, "
-                         "cuSolver and cuBLAS calls on a GPU) or unrolled (written out on "
-                         "scalars, fused with the code around it; envs.solver_patches)",
-                         one_of("library", "unrolled"))
+  cholesky: str = option("unrolled", "MJX's Cholesky factorisations of nv x nv matrices (mass "
+                         "matrix, implicit integrator, Newton step): unrolled (written out on "
+                         "scalars, fused with the code around it, faster on a GPU; "
+                         "envs.solver_patches) or library (jax.scipy's, cuSolver and "
+                         "cuBLAS calls on a GPU)", one_of("library", "unrolled"))
   max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
                              nonneg_int)
   substep_unroll: int = option(1, "lax.scan unroll of the physics substeps", positive_int)

@@ -21,9 +21,11 @@ SOLVERS = {
     "rolled": dict(ls_unroll=1),
     "unroll": dict(ls_unroll=20),
     "fixed_unroll": dict(solver_loop="fixed", ls_unroll=20),
-    # the 3x3 Cholesky factorisations written out on scalars (envs.solver_patches), alone and
-    # with the fixed loop and the unrolled search
+    # the 3x3 Cholesky factorisations written out on scalars (envs.solver_patches, the
+    # default), alone and with the fixed loop and the unrolled search, and jax.scipy's calls
+    # (the physics of the pre-registered grids, sweeps/fig7)
     "chol": dict(cholesky="unrolled"),
+    "library_chol": dict(cholesky="library"),
     "fixed_unroll_chol": dict(solver_loop="fixed", ls_unroll=20, cholesky="unrolled"),
     # fewer Newton trips of the fixed loop: its cost is per trip, converged or not
     "fixed_unroll_it4": dict(solver_loop="fixed", ls_unroll=20, iterations=4),

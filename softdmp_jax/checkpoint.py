@@ -88,6 +88,25 @@ def resumable(cfg: dict) -> dict:
                               if k not in NOT_IN_STATE}}
 
 
+def _with_absent_keys(saved: dict, cfg: dict) -> dict:
+  """A checkpoint's saved config with each key of config.ABSENT_MEANS that it lacks and `cfg`
+  states filled in with the value every run without the key had: a checkpoint written before
+  the key existed resumes under a config stating that value, and is refused by name under
+  any other."""
+  from softdmp_jax.config import ABSENT_MEANS  # config imports the learner; this module not
+
+  if "joint" in saved and "joint" in cfg and len(saved["joint"]) == len(cfg["joint"]):
+    return {**saved, "joint": [_with_absent_keys(s, c)
+                               for s, c in zip(saved["joint"], cfg["joint"])]}
+  out = dict(saved)
+  for section, keys in ABSENT_MEANS.items():
+    have, want = saved.get(section), cfg.get(section)
+    if isinstance(have, dict) and isinstance(want, dict):
+      out[section] = {**{k: v for k, v in keys.items() if k in want and k not in have},
+                      **have}
+  return out
+
+
 class SweepCheckpoints:
   """Checkpoints of one sweep in `folder` (results/NAME/checkpoint/)."""
 
@@ -155,7 +174,7 @@ class SweepCheckpoints:
     step = self.latest()
     if step is None:
       raise CheckpointError(f"{self.folder}: no checkpoint to resume from")
-    saved = json.loads((self.folder / "config.json").read_text())
+    saved = _with_absent_keys(json.loads((self.folder / "config.json").read_text()), self.cfg)
     why = results.first_difference(resumable(saved), resumable(self.cfg))
     if why:
       raise CheckpointError(f"{self.folder}: saved with another config ({why}); rerun "

@@ -662,6 +662,17 @@ def test_resume_with_another_config_names_the_first_difference(tmp_path):
   with pytest.raises(CheckpointError, match=r"joint\.1\.learning\.alpha differs \(0\.03 "
                                             r"against 0\.02\)"):
     SweepCheckpoints(tmp_path / "checkpoint", other).restore(state)
+  # saved before env.cholesky existed: it reads as the value every such run had
+  old = {"env": {"maze": "umaze"}, "learning": {"alpha": 0.025}}
+  ckpt = SweepCheckpoints(tmp_path / "old", old)
+  ckpt.save(1, state)
+  ckpt.close()
+  stated = {**old, "env": {"maze": "umaze", "cholesky": "library"}}
+  assert SweepCheckpoints(tmp_path / "old", stated).restore(state)[0] == 1
+  with pytest.raises(CheckpointError, match=r"env\.cholesky differs \('library' against "
+                                            r"'unrolled'\)"):
+    SweepCheckpoints(tmp_path / "old", {**old, "env": {"maze": "umaze",
+                                                       "cholesky": "unrolled"}}).restore(state)
 
 
 def test_resume_into_another_state_layout_is_refused_by_name(tmp_path):

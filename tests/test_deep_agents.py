@@ -528,18 +528,26 @@ def _assert_same_summary(a, b):
         assert x[k] == y[k], (k, x[k], y[k])
 
 
+@pytest.mark.parametrize("method", ["concat", "conv", "shifted"])
 @pytest.mark.parametrize("shape,stride", [((32, 32), 2), ((7, 5), 2), ((6, 6), 1)])
-def test_patch_conv_equals_flax_conv(shape, stride):
-  """The networks' patch-matmul convolution equals nn.Conv (SAME padding, odd sizes too)
-  with the same parameters, to float32 rounding."""
+def test_patch_conv_equals_flax_conv(shape, stride, method):
+  """The networks' patch-matmul convolution, its patches cut each way, equals nn.Conv (SAME
+  padding, odd sizes too) with the same parameters, to float32 rounding, and under a vmap over
+  agents with their own parameters (the grid's layout) equals each agent alone."""
   import flax.linen as nn
   from softdmp_jax.deep.networks import PatchConv
   x = jax.random.uniform(jax.random.key(0), (2,) + shape + (3,))
-  ours = PatchConv(5, 3, stride)
+  ours = PatchConv(5, 3, stride, method=method)
   params = ours.init(jax.random.key(1), x)
   params = jax.tree.map(lambda p: p + 0.1, params)  # a nonzero bias too
   ref = nn.Conv(5, (3, 3), strides=(stride, stride), padding="SAME")
   np.testing.assert_allclose(ours.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-6)
+  agents = jax.tree.map(lambda p: jnp.stack([p, -p, 2 * p]), params)
+  xs = jnp.stack([x, x[::-1], 1 - x])
+  batched = jax.vmap(ours.apply)(agents, xs)
+  for i in range(3):
+    alone = ref.apply(jax.tree.map(lambda p: p[i], agents), xs[i])
+    np.testing.assert_allclose(batched[i], alone, rtol=1e-5, atol=1e-5)
 
 
 def test_network_convs_share_parameters():
@@ -549,12 +557,13 @@ def test_network_convs_share_parameters():
   from softdmp_jax.deep.networks import resolve_conv
   _, _, _, batch = _net_and_params()
   nets = [FusionQNet(num_actions=A, hidden=16, conv_features=(4, 4), lidar_features=8, conv=c)
-          for c in ("patches", "lax", "patches_bf16")]
+          for c in ("patches", "lax", "patches_bf16", "patches_conv", "patches_shifted")]
   params = nets[0].init(jax.random.key(2), batch["obs"])
   for net in nets[1:]:
     chex.assert_trees_all_equal_shapes(params, net.init(jax.random.key(2), batch["obs"]))
   q = [np.asarray(net.apply(params, batch["obs"])) for net in nets]
-  np.testing.assert_allclose(q[0], q[1], rtol=1e-5, atol=1e-6)
+  for other in (q[1], q[3], q[4]):
+    np.testing.assert_allclose(q[0], other, rtol=1e-5, atol=1e-6)
   # bfloat16 keeps 8 significant bits: close, and not equal (the option is a real change)
   scale = np.abs(q[0]).max()
   assert np.abs(q[2] - q[0]).max() < 2e-2 * scale and not np.array_equal(q[2], q[0])

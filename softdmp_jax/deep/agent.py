@@ -127,8 +127,10 @@ class DeepConfig:
   conv_features: tuple = option((16, 16), "channels of the camera's convolutions",
                                 each(positive_int), kind="ints")
   hidden: int = option(256, "width of the fused dense layer", positive_int)
-  conv: str = option("auto", "convolution implementation: auto, patches, lax or "
-                     "patches_bf16 (bfloat16 patches and kernels, float32 sums)",
+  conv: str = option("auto", "convolution implementation: auto, patches, lax, "
+                     "patches_bf16 (bfloat16 patches and kernels, float32 sums), "
+                     "patches_conv (patches cut by one fixed-kernel convolution) or "
+                     "patches_shifted (a sum of one matmul per window offset)",
                      one_of(*CONVS))
   robots: int = option(1, "robots per agent, each adding its transition to the agent's "
                        "buffers every control step (1: the paper's setting)", positive_int)

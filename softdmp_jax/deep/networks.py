@@ -11,7 +11,9 @@ with one group per agent, which was 1.5x slower for a whole step (docs/performan
 accumulation (parameters stay float32): the uint8 frames are exact in bfloat16 and their 1/255
 scale is applied after the product, so only the kernels and the second layer's activations
 round. The patches of the replay minibatch are a sixth of the 255-agent step's device time
-(docs/performance.md); this option halves their bytes. Either branch may be absent (lidar-only
+(docs/performance.md); this option halves their bytes, and `patches_conv` (the patches cut
+by one fixed-kernel convolution) and `patches_shifted` (no patch tensor: one matmul per window
+offset, summed) cut them other ways, in float32. Either branch may be absent (lidar-only
 or camera-only observations). Q+ and Q- are two parameter sets of this same network.
 """
 from __future__ import annotations
@@ -23,10 +25,10 @@ import jax
 import jax.numpy as jnp
 
 
-def same_patches(x: jax.Array, size: int, stride: int) -> jax.Array:
-  """[..., H, W, C] -> [..., ceil(H/s), ceil(W/s), size*size*C]: the size x size windows at
-  stride s with SAME padding (zeros, the extra row/column at the end, as `lax.conv` pads),
-  ordered (row, column, channel) like a flax kernel [size, size, C, F] flattened."""
+def same_windows(x: jax.Array, size: int, stride: int) -> list[jax.Array]:
+  """[..., H, W, C] -> size*size arrays [..., ceil(H/s), ceil(W/s), C]: the input under each
+  offset (row, column) of a size x size window at stride s, SAME padding (zeros, the extra
+  row/column at the end, as `lax.conv` pads), in the order of a flax kernel [size, size, C, F]."""
   h, w = x.shape[-3], x.shape[-2]
   outs, pads = [], []
   for n in (h, w):
@@ -36,21 +38,46 @@ def same_patches(x: jax.Array, size: int, stride: int) -> jax.Array:
     pads.append((total // 2, total - total // 2))
   x = jnp.pad(x, [(0, 0)] * (x.ndim - 3) + pads + [(0, 0)])
   ho, wo = outs
-  windows = [x[..., i:i + (ho - 1) * stride + 1:stride, j:j + (wo - 1) * stride + 1:stride, :]
-             for i in range(size) for j in range(size)]
-  return jnp.concatenate(windows, axis=-1)
+  return [x[..., i:i + (ho - 1) * stride + 1:stride, j:j + (wo - 1) * stride + 1:stride, :]
+          for i in range(size) for j in range(size)]
+
+
+def same_patches(x: jax.Array, size: int, stride: int) -> jax.Array:
+  """[..., H, W, C] -> [..., ceil(H/s), ceil(W/s), size*size*C]: the windows of same_windows
+  side by side, ordered (row, column, channel) like a flax kernel [size, size, C, F]
+  flattened."""
+  return jnp.concatenate(same_windows(x, size, stride), axis=-1)
+
+
+def conv_patches(x: jax.Array, size: int, stride: int) -> jax.Array:
+  """same_patches' windows ordered (channel, row, column), cut by one convolution with a
+  fixed 0/1 kernel (`lax.conv_general_dilated_patches`) over every leading axis at once: the
+  kernel is shared, so under the grid's vmap it stays one ungrouped convolution. Precision
+  HIGHEST keeps the copy exact where a GPU would otherwise round the input to TF32."""
+  lead = x.shape[:-3]
+  y = jax.lax.conv_general_dilated_patches(
+      x.reshape((-1,) + x.shape[-3:]), (size, size), (stride, stride), "SAME",
+      dimension_numbers=("NHWC", "HWIO", "NHWC"), precision=jax.lax.Precision.HIGHEST)
+  return y.reshape(lead + y.shape[1:])
+
+
+PATCH_METHODS = ("concat", "conv", "shifted")
 
 
 class PatchConv(nn.Module):
   """A square SAME convolution as patches @ kernel; parameters as flax's nn.Conv's.
   compute_dtype: the patches' and kernel's type in the product (None: the input's), summed
-  in float32; input_scale multiplies the product (a raw uint8 frame's 1/255)."""
+  in float32; input_scale multiplies the product (a raw uint8 frame's 1/255). method: how
+  the patches are cut: concat (same_patches, slices joined by one concatenate), conv
+  (conv_patches, one fixed-kernel convolution), or shifted (no patch tensor: the sum over the
+  window's offsets of each offset's slice @ its [C, F] slice of the kernel)."""
 
   features: int
   size: int = 3
   stride: int = 1
   compute_dtype: jnp.dtype | None = None
   input_scale: float = 1.0
+  method: str = "concat"
 
   @nn.compact
   def __call__(self, x: jax.Array) -> jax.Array:
@@ -59,13 +86,24 @@ class PatchConv(nn.Module):
                         (self.size, self.size, c, self.features))
     bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
     dtype = self.compute_dtype or x.dtype
-    patches = same_patches(x.astype(dtype), self.size, self.stride)
-    out = jnp.matmul(patches, kernel.reshape(-1, self.features).astype(dtype),
-                     preferred_element_type=jnp.float32)
+    x, kernel = x.astype(dtype), kernel.astype(dtype)
+    if self.method == "shifted":
+      windows = same_windows(x, self.size, self.stride)
+      out = sum(jnp.matmul(w, k, preferred_element_type=jnp.float32)
+                for w, k in zip(windows, kernel.reshape(-1, c, self.features)))
+    elif self.method == "conv":
+      out = jnp.matmul(conv_patches(x, self.size, self.stride),
+                       kernel.transpose(2, 0, 1, 3).reshape(-1, self.features),
+                       preferred_element_type=jnp.float32)
+    elif self.method == "concat":
+      out = jnp.matmul(same_patches(x, self.size, self.stride),
+                       kernel.reshape(-1, self.features), preferred_element_type=jnp.float32)
+    else:
+      raise ValueError(f"unknown patch method {self.method!r}; choose one of {PATCH_METHODS}")
     return out * self.input_scale + bias
 
 
-CONVS = ("auto", "patches", "lax", "patches_bf16")
+CONVS = ("auto", "patches", "lax", "patches_bf16", "patches_conv", "patches_shifted")
 
 
 def resolve_conv(conv: str) -> str:
@@ -102,8 +140,9 @@ class FusionQNet(nn.Module):
         if bf16:
           conv = PatchConv(f, 3, 2, compute_dtype=jnp.bfloat16,
                            input_scale=1 / 255 if i == 0 else 1.0, name=name)
-        elif self.conv == "patches":
-          conv = PatchConv(f, 3, 2, name=name)
+        elif self.conv in ("patches", "patches_conv", "patches_shifted"):
+          method = {"patches": "concat", "patches_conv": "conv", "patches_shifted": "shifted"}
+          conv = PatchConv(f, 3, 2, method=method[self.conv], name=name)
         else:
           conv = nn.Conv(f, (3, 3), strides=(2, 2), padding="SAME", name=name)
         x = nn.relu(conv(x))

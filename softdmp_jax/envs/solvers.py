@@ -23,7 +23,7 @@ SOLVERS = {
     "fixed_unroll": dict(solver_loop="fixed", ls_unroll=20),
     # the 3x3 Cholesky factorisations written out on scalars (envs.solver_patches, the
     # default), alone and with the fixed loop and the unrolled search, and jax.scipy's calls
-    # (the physics of the pre-registered grids, sweeps/fig7)
+    # (the physics of the pre-registered grids but fast_three_room, sweeps/fig7)
     "chol": dict(cholesky="unrolled"),
     "library_chol": dict(cholesky="library"),
     "fixed_unroll_chol": dict(solver_loop="fixed", ls_unroll=20, cholesky="unrolled"),

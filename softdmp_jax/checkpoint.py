@@ -17,6 +17,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from softdmp_jax import results
+from softdmp_jax.spec import ABSENT_MEANS
 
 
 class CheckpointError(RuntimeError):
@@ -89,12 +90,10 @@ def resumable(cfg: dict) -> dict:
 
 
 def _with_absent_keys(saved: dict, cfg: dict) -> dict:
-  """A checkpoint's saved config with each key of config.ABSENT_MEANS that it lacks and `cfg`
+  """A checkpoint's saved config with each key of spec.ABSENT_MEANS that it lacks and `cfg`
   states filled in with the value every run without the key had: a checkpoint written before
   the key existed resumes under a config stating that value, and is refused by name under
   any other."""
-  from softdmp_jax.config import ABSENT_MEANS  # config imports the learner; this module not
-
   if "joint" in saved and "joint" in cfg and len(saved["joint"]) == len(cfg["joint"]):
     return {**saved, "joint": [_with_absent_keys(s, c)
                                for s, c in zip(saved["joint"], cfg["joint"])]}

@@ -26,7 +26,7 @@ from softdmp_jax.options import (OptionError, gamma, kind_of, nonneg, one_of, po
                                  settable)
 from softdmp_jax.policies import BEHAVIOURS, FIXED_ETAS, METHODS, HParams, is_maxpain, learner_of
 from softdmp_jax.spec import (DEEP_KINDS, AgentDefaults, Checkpoints, MDPSpec, QVISpec,
-                              Run, Seeds, Spec, TabularDefaults)
+                              Run, Seeds, Spec, TabularDefaults, completed)
 from softdmp_jax.tabular.learning import TabularConfig
 from softdmp_jax.tabular.mdp import chain, grid_maze
 from softdmp_jax.tabular.qvi import q_value_iteration
@@ -291,23 +291,6 @@ def load_spec(path: str | pathlib.Path, overrides: list[str] = (),
   later stage takes. Raises ConfigError with one message naming the file and the key."""
   path = _find(path)
   return build_spec(load_config(path, overrides, methods), str(path))
-
-
-# Keys a maze sweep's saved config.json (a results folder's, a checkpoint's) may lack, having
-# been written before the key existed, each with the value every run without it had: such a
-# file reads as having that value, and merges with a run that states it.
-ABSENT_MEANS = {"env": {"solver": "newton", "solver_loop": "while", "ls_unroll": 0,
-                        "cholesky": "library"},
-                "learning": {"first_seed": 0, "keep_checkpoint": False,
-                             "updates_per_step": 1}}
-
-
-def completed(cfg: dict) -> dict:
-  """A saved maze sweep's resolved config with the ABSENT_MEANS keys it lacks filled in (any
-  other config as it is)."""
-  if cfg.get("experiment", {}).get("kind") != "maze_learning":
-    return cfg
-  return {**cfg, **{s: {**keys, **cfg.get(s, {})} for s, keys in ABSENT_MEANS.items()}}
 
 
 def saved_spec(cfg: dict, where: str) -> Spec:

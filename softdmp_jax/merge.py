@@ -29,8 +29,8 @@ import time
 import numpy as np
 
 from softdmp_jax import results
-from softdmp_jax.config import completed
 from softdmp_jax.results import EPISODE_FIELDS
+from softdmp_jax.spec import completed
 from softdmp_jax.sweeps import redraw
 
 # agents.npz's per-episode records, [agents, max_episodes]
@@ -69,7 +69,7 @@ def _load(folder: pathlib.Path) -> tuple[dict, dict, dict]:
 
 def _program(cfg: dict) -> dict:
   """The config without its seed range: what two mergeable runs must share (a key the file
-  lacks counts as the value every run without it had: config.completed)."""
+  lacks counts as the value every run without it had: spec.completed)."""
   cfg = completed(cfg)
   learning = {k: v for k, v in cfg["learning"].items() if k not in SEED_RANGE_KEYS}
   return {**cfg, "learning": learning}

@@ -21,6 +21,24 @@ DEEP_KINDS = ("maze_learning", "env_learning")
 KINDS = ("qvi", "tabular_learning", *DEEP_KINDS)
 
 
+# Keys a maze sweep's saved config.json (a results folder's, a checkpoint's) may lack, having
+# been written before the key existed, each with the value every run without it had: such a
+# file reads as having that value, and merges with a run that states it.
+ABSENT_MEANS = {"env": {"solver": "newton", "solver_loop": "while", "ls_unroll": 0,
+                        "cholesky": "library", "contact_timeconst": 0.0},
+                "learning": {"first_seed": 0, "keep_checkpoint": False,
+                             "updates_per_step": 1}}
+
+
+def completed(cfg: dict) -> dict:
+  """A saved maze sweep's resolved config with the ABSENT_MEANS keys it lacks filled in (any
+  other config as it is)."""
+  if cfg.get("experiment", {}).get("kind") != "maze_learning":
+    return cfg
+  return {**cfg, **{s: {**keys, **cfg.get(s, {})} for s, keys in ABSENT_MEANS.items()}}
+
+
+
 @dataclasses.dataclass(frozen=True)
 class Run:
   """One [[run]]: a labelled configuration of one of the paper's methods

@@ -29,13 +29,13 @@ from tqdm.auto import tqdm
 
 from softdmp_jax import results
 from softdmp_jax.analysis import report
-from softdmp_jax.config import ConfigError, build_spec, completed, joint_problem
+from softdmp_jax.config import ConfigError, build_spec, joint_problem
 from softdmp_jax.interrupts import sigterm_as_ctrl_c
 from softdmp_jax.parallel import batch_mesh, pad_batch, sharded
 from softdmp_jax.policies import learner_of
 from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.results import ResultsFolder
-from softdmp_jax.spec import DEEP_KINDS, MDPSpec, Spec
+from softdmp_jax.spec import DEEP_KINDS, MDPSpec, Spec, completed
 from softdmp_jax.tabular.learning import TabularHParams, make_train
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze, layout_grid_maze
 from softdmp_jax.tabular.qvi import greedy_steps_to_goal, q_value_iteration

@@ -419,10 +419,10 @@ def test_config_keys_come_from_the_settings_dataclasses(capsys):
 
 
 def test_a_saved_config_without_the_keys_added_since_reads_as_their_earlier_value():
-  """A results folder's config.json written before a key existed (config.ABSENT_MEANS) builds
+  """A results folder's config.json written before a key existed (spec.ABSENT_MEANS) builds
   the Spec of one that states the value every run without it had; a saved config lacking
   any other key is one ConfigError naming the file and the key."""
-  from softdmp_jax.config import ABSENT_MEANS
+  from softdmp_jax.spec import ABSENT_MEANS
 
   cfg = load_config("umaze_fast_grid", ["env.solver='newton'", "env.solver_loop='while'",
                                         "env.ls_unroll=0", "env.cholesky='library'",

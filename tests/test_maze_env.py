@@ -447,3 +447,20 @@ def test_mazes_stepped_together_need_one_wall_height(tmp_path):
     make_env(["umaze", str(tmp_path / "low.txt")])
   with pytest.raises(ValueError, match="more than n_walls"):
     scene_mjcf(load_layout("tmaze"), n_walls=2)
+
+
+def test_contact_timeconst_keeps_the_walls_stiffness_at_a_coarser_timestep():
+  """contact_timeconst sets every contact's time constant and turns MuJoCo's refsafe off, so
+  that MuJoCo keeps it at a timestep whose refsafe would raise it to two steps; 0 leaves
+  MuJoCo's own solref and refsafe."""
+  import mujoco
+  refsafe = mujoco.mjtDisableBit.mjDSBL_REFSAFE
+  layout = load_layout("umaze")
+  kept = mujoco.MjModel.from_xml_string(scene_mjcf(layout, 0.04, contact_timeconst=0.04))
+  assert kept.opt.disableflags & refsafe and kept.opt.timestep == 0.04
+  np.testing.assert_array_equal(kept.geom_solref, np.tile([0.04, 1.0], (kept.ngeom, 1)))
+  own = mujoco.MjModel.from_xml_string(scene_mjcf(layout, 0.04))
+  assert not own.opt.disableflags & refsafe
+  np.testing.assert_array_equal(own.geom_solref, np.tile([0.02, 1.0], (own.ngeom, 1)))
+  with pytest.raises(ValueError, match="contact_timeconst must be >= 0"):
+    scene_mjcf(layout, contact_timeconst=-0.01)

@@ -248,7 +248,7 @@ def scene_mjcf(layout: MazeLayout, timestep: float | None = None,
                ls_iterations: int | None = None, n_walls: int | None = None,
                model_name: str | None = None, *, iterations: int | None = None,
                tolerance: float | None = None, max_contacts: int = 0,
-               solver: str = "newton") -> str:
+               solver: str = "newton", contact_timeconst: float = 0.0) -> str:
   """MJCF of the maze (floor, merged walls, red goal post) and the robot.
 
   The robot is a planar base (slide x, slide y, hinge yaw) driven by velocity actuators; its
@@ -271,6 +271,11 @@ def scene_mjcf(layout: MazeLayout, timestep: float | None = None,
   contacts (MJX's `max_contact_points`; exact while the chassis touches at most that many
   walls at once), so the solver sees max_contacts contacts instead of one per wall. solver
   names MuJoCo's constraint solver: newton (its default) or cg.
+
+  contact_timeconst > 0 gives every contact that time constant (solref, damping ratio 1) and
+  turns MuJoCo's refsafe off, which would otherwise raise it to two timesteps: a coarser
+  timestep then keeps the walls as stiff as the default's 0.02 s step makes them (MuJoCo's
+  solref 0.02 raised to 0.04 s). 0 leaves MuJoCo's solref and refsafe.
 
   n_walls pads the walls to that many boxes with small ones 100 m outside the maze, which the
   robot never reaches, so that the scenes of several mazes have one model structure and one
@@ -303,9 +308,15 @@ def scene_mjcf(layout: MazeLayout, timestep: float | None = None,
   solver = f' solver="{_SOLVER_NAMES[solver]}"' + "".join(f' {k}="{v:g}"' for k, v in (
       ("timestep", timestep), ("iterations", iterations), ("ls_iterations", ls_iterations),
       ("tolerance", tolerance)) if v is not None)
+  if contact_timeconst < 0:
+    raise ValueError(f"contact_timeconst must be >= 0, got {contact_timeconst}")
+  option = f'<option integrator="implicitfast"{solver}/>'
+  if contact_timeconst > 0:
+    option = (f'<option integrator="implicitfast"{solver}><flag refsafe="disable"/></option>\n'
+              f'  <default><geom solref="{contact_timeconst:g} 1"/></default>')
   return f"""<mujoco model="{model_name or 'turtlebot3_' + layout.name}">
   <compiler angle="radian"/>
-  <option integrator="implicitfast"{solver}/>{custom}
+  {option}{custom}
   <asset>
     <material name="floor" rgba="{rgba('floor')}"/>
     <material name="wall" rgba="{rgba('wall')}"/>

@@ -79,6 +79,10 @@ class MazeOptions:
                          "cuBLAS calls on a GPU)", one_of("library", "unrolled"))
   max_contacts: int = option(4, "chassis-wall contacts the solver sees (0: one per wall)",
                              nonneg_int)
+  contact_timeconst: float = option(0.0, "the contacts' time constant (s) with MuJoCo's "
+                                    "refsafe off, so that a coarser timestep keeps it (0: "
+                                    "MuJoCo's solref 0.02, which refsafe raises to two "
+                                    "timesteps; layout.scene_mjcf)", nonneg)
   substep_unroll: int = option(1, "lax.scan unroll of the physics substeps", positive_int)
   ls_unroll: int = option(0, "lax.scan unroll of the solver's line search, trips per rolled "
                           "iteration (0: auto, its whole cap on a GPU, where it halves the "
@@ -172,7 +176,8 @@ class MazeEnv(Env):
     self.mj_models = tuple(mujoco.MjModel.from_xml_string(
         scene_mjcf(l, options.timestep, options.ls_iterations, n_walls, name,
                    iterations=options.iterations, tolerance=options.tolerance,
-                   max_contacts=options.max_contacts, solver=options.solver))
+                   max_contacts=options.max_contacts, solver=options.solver,
+                   contact_timeconst=options.contact_timeconst))
         for l in layouts)
     self.mj_model = self.mj_models[0]
     # this process's device: in a multi-process run jax.devices()[0] may be another's

@@ -27,6 +27,10 @@ SOLVERS = {
     "chol": dict(cholesky="unrolled"),
     "library_chol": dict(cholesky="library"),
     "fixed_unroll_chol": dict(solver_loop="fixed", ls_unroll=20, cholesky="unrolled"),
+    # half the substeps: the timestep 0.04 s with MuJoCo's contacts (refsafe raises their
+    # time constant to 0.08 s), and with the default step's 0.04 s kept (refsafe off)
+    "dt04": dict(timestep=0.04),
+    "dt04_stiff": dict(timestep=0.04, contact_timeconst=0.04),
     # fewer Newton trips of the fixed loop: its cost is per trip, converged or not
     "fixed_unroll_it4": dict(solver_loop="fixed", ls_unroll=20, iterations=4),
     "fixed_unroll_it2": dict(solver_loop="fixed", ls_unroll=20, iterations=2),

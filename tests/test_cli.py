@@ -357,7 +357,7 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
   out = tmp_path / "t.md"
   assert cli.main(["table", str(folder), str(tmaze_sweep), "--out", str(out)]) == 0
   text = out.read_text()
-  first = text.split("### ")[1]  # the changed folder's section
+  first, mechanism = text.split("### ")[1].split("What the MaxPain agents acted on:")
   lines = {line.split(" | ")[0].lstrip("| "): line for line in first.splitlines()
            if line.startswith("| ")}
   best = max(rows, key=lambda r: float(r["success_own_last_quarter"]))
@@ -367,6 +367,7 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
     assert success in line and f"{float(r['step_length_last_quarter']):.1f}" in line
     assert (f"**{success}**" in line) == (r is best), line
   assert "still rising" in lines[rows[1]["label"]]
+  assert "| DMP | last quarter |" in mechanism  # the mechanism table follows the folder's
   assert "2 seeds untrained" in lines[rows[2]["label"]]
   verdicts = [r for r in csv.DictReader(open(folder / "claims.csv"))
               if r["comparison"] == "VERDICT"]
@@ -383,6 +384,37 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
   results.save_csv(folder / "summary.csv", rows)
   assert cli.main(["table", str(folder)]) == 2
   assert "summary.csv is not that of agents.partial.npz" in capsys.readouterr().err
+
+
+def test_mechanism_table_reads_each_maxpain_configurations_seeds(tmaze_sweep, tmp_path):
+  """The mechanism table has one row per MaxPain configuration, none for SQL or DQN, with
+  its seeds' mean and range of the share acting from pi+, the mean per-seed V+ / |V-|
+  ratios, and sep's routed share over the seeds' window; a seeds.csv without the readings
+  is refused with the way to rebuild it."""
+  from softdmp_jax.analysis.tables import TableError, mechanism_table
+  folder = tmp_path / "tmaze"
+  shutil.copytree(tmaze_sweep, folder)
+  seeds = list(csv.DictReader(open(folder / "seeds.csv")))
+  label = next(r["label"] for r in seeds if r["method"] == "softdmp_sep")
+  mine = [r for r in seeds if r["label"] == label]
+  mine[0]["acting_plus_frac"] = "0.9"  # the range and mean must follow it
+  results.save_csv(folder / "seeds.csv", seeds)
+  rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ")
+          for line in mechanism_table(folder).splitlines()[2:]}
+  assert set(rows) == {r["label"] for r in seeds if r["acting_plus_frac"] != ""}
+  assert all(not r["label"].startswith(("sql", "DQN")) for r in seeds if r["label"] in rows)
+  plus = np.array([float(r["acting_plus_frac"]) for r in mine])
+  free = np.mean([float(r["v_plus_free"]) / float(r["v_minus_abs_free"]) for r in mine])
+  summary = next(r for r in csv.DictReader(open(folder / "summary.csv")) if r["label"] == label)
+  cells = rows[label]
+  assert cells[2] == f"{plus.mean():.3f} ({plus.min():.3f}-{plus.max():.3f})" and plus.max() == 0.9
+  assert cells[3] == f"{free:.2f}"
+  assert cells[6].rstrip(" |") == f"{float(summary['routed_negative_frac_last_quarter']):.3f}"
+  for r in seeds:
+    del r["window"]
+  results.save_csv(folder / "seeds.csv", seeds)
+  with pytest.raises(TableError, match="no column 'window'.*softdmp redraw"):
+    mechanism_table(folder)
 
 
 def test_config_keys_come_from_the_settings_dataclasses(capsys):

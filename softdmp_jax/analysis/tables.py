@@ -1,7 +1,8 @@
 """Markdown tables of finished maze sweeps, read from the files a sweep writes: one table of
 configurations per results folder (summary.csv) and one of the paper's claims across folders
-(claims.csv's VERDICT rows), for a report that quotes its numbers from the files rather than
-by hand. `softdmp table FOLDER...` prints both."""
+(claims.csv's VERDICT rows), and one of what the MaxPain agents acted on per folder (seeds.csv),
+for a report that quotes its numbers from the files rather than by hand. `softdmp table
+FOLDER...` prints them."""
 from __future__ import annotations
 
 import csv
@@ -97,6 +98,54 @@ def configuration_table(folder) -> str:
   return "\n".join(lines)
 
 
+# seeds.csv's columns that the mechanism table reads (summaries.mechanism_of_seed)
+MECHANISM_COLUMNS = ("label", "method", "window", "acting_plus_frac", "v_plus_free",
+                     "v_plus_contact", "v_minus_abs_free", "v_minus_abs_contact")
+
+
+def _mean_ratio(rows: list[dict], top: str, bottom: str) -> float:
+  """The mean over rows of top / bottom, leaving out rows where either is undefined (an agent
+  never in contact has no contact values); NaN if every row is."""
+  ratios = [float(r[top]) / float(r[bottom]) for r in rows
+            if r[top] not in ("", "nan") and r[bottom] not in ("", "nan")
+            and float(r[bottom]) > 0]
+  return float(np.mean(ratios)) if ratios else float("nan")
+
+
+def mechanism_table(folder) -> str:
+  """Per MaxPain configuration of the sweep in `folder`, what its agents acted on (seeds.csv,
+  over each agent's last quarter where the run recorded one): the share of robot-steps acting
+  from pi+ (mean over seeds, and the seeds' range), V+ over |V-| in free and in wall-contact
+  states (the hard-max weight picks pi+ where it is >= 1), |V-| in contact over free (did Q-
+  learn the walls), and softDMP-sep's share of transitions routed to the negative buffer
+  (summary.csv). Empty when the sweep has no MaxPain configuration."""
+  folder = pathlib.Path(folder)
+  seeds = _rows(folder, "seeds.csv", MECHANISM_COLUMNS)
+  summary = {r["label"]: r for r in _rows(folder, "summary.csv", SUMMARY_COLUMNS)}
+  by_label = {}
+  for r in seeds:
+    if r["acting_plus_frac"] != "":
+      by_label.setdefault(r["label"], []).append(r)
+  if not by_label:
+    return ""
+  lines = [("| configuration | window | acting from pi+ (seeds' range) | V+ / \\|V-\\| free | "
+            "V+ / \\|V-\\| contact | \\|V-\\| contact / free | to the negative buffer |"),
+           "|---|---|---|---|---|---|---|"]
+  for label, rs in by_label.items():
+    plus = np.array([float(r["acting_plus_frac"]) for r in rs])
+    free = _mean_ratio(rs, "v_plus_free", "v_minus_abs_free")
+    contact = _mean_ratio(rs, "v_plus_contact", "v_minus_abs_contact")
+    walls = _mean_ratio(rs, "v_minus_abs_contact", "v_minus_abs_free")
+    windows = sorted({r["window"] for r in rs})
+    # over the seeds' window: summary.csv has the share over the last quarter and the run
+    column = "routed_negative_frac" + ("_last_quarter" if windows == ["last quarter"] else "")
+    routed = summary.get(label, {}).get(column, "")
+    lines.append(f"| {label} | {', '.join(windows)} | {plus.mean():.3f} ({plus.min():.3f}-"
+                 f"{plus.max():.3f}) | {free:.2f} | {contact:.2f} | {walls:.2f} | "
+                 f"{f'{float(routed):.3f}' if routed != '' else ''} |")
+  return "\n".join(lines)
+
+
 def _cell(verdicts: list[dict]) -> str:
   """One claim's verdict in one folder; claim 3 has one per method, its detail naming it
   ("sql: best eta here 0, ..."), and each is shown with its method ("sql: supported")."""
@@ -127,12 +176,18 @@ def verdict_table(folders) -> str:
 
 
 def tables(folders) -> str:
-  """Both tables: each folder's configurations, then the claims across the folders."""
+  """Each folder's configurations and mechanism, then the claims across the folders."""
   parts = []
   for f in map(pathlib.Path, folders):
     table = configuration_table(f)
     note = ("an interrupted run (agents.partial.npz): its numbers are those of the steps it "
             "ran\n\n" if _agents_path(f).name == "agents.partial.npz" else "")
+    try:
+      mechanism = mechanism_table(f)
+      if mechanism:
+        table += f"\n\nWhat the MaxPain agents acted on:\n\n{mechanism}"
+    except TableError as err:  # a folder written before seeds.csv had the readings
+      table += f"\n\nWhat the MaxPain agents acted on: not read ({err})"
     parts.append(f"### {f.name}\n\n{note}{table}")
   parts.append(f"### Claims\n\n{verdict_table(folders)}")
   return "\n\n".join(parts) + "\n"

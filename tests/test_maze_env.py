@@ -253,6 +253,42 @@ def test_fixed_trip_solver_loop_keeps_the_trajectory(env):
   np.testing.assert_allclose(np.asarray(ours.data.qpos), np.asarray(ref.data.qpos), atol=1e-5)
 
 
+def test_masked_scan_loop_is_the_while_loop_at_any_unroll():
+  """solver_loop="fixed"'s loop (envs.solver_patches.masked_scan_loop) equals lax.while_loop
+  exactly whether its trips are rolled, partly or wholly unrolled (newton_unroll), also where
+  the while loop stops before the trips run out and the remaining ones are masked."""
+  from softdmp_jax.envs.solver_patches import masked_scan_loop, patched_solver
+  cond = lambda c: (c[0] < c[2]) & (c[1] < 1e3)
+  body = lambda c: (c[0] + 1, c[1] * 1.7 + jnp.sin(c[1]), c[2])
+  for stop in (3, 8):  # the while loop ends within the 8 trips, or takes all of them
+    init = (jnp.int32(0), jnp.float32(0.3), jnp.int32(stop))
+    ref = jax.lax.while_loop(cond, body, init)
+    for unroll in (1, 3, 8):
+      got = jax.jit(lambda x, u=unroll: masked_scan_loop(cond, body, x, 8, u))(init)
+      assert int(got[0]) == int(ref[0]) == stop and float(got[1]) == float(ref[1]), unroll
+  with pytest.raises(ValueError, match="1 for the while loop"), patched_solver(None, newton_unroll=2):
+    pass
+
+
+def test_newton_unroll_unrolls_the_fixed_loop_of_the_traced_step():
+  """newton_unroll reaches MJX's solve: the traced env step's Newton scan (8 trips) is unrolled
+  8 trips per iteration under the preset fixed_unroll_chol_newton and rolled under
+  fixed_unroll_chol (no compile: the jaxpr's scans); it needs the fixed loop."""
+  import re
+
+  from softdmp_jax.options import OptionError
+
+  def newton_scan_unroll(preset):
+    env = make_env("umaze", image_size=None, obs_keys=("lidar",), **SOLVERS[preset])
+    text = str(jax.make_jaxpr(lambda s: env.step(s, 2))(env.reset(jax.random.PRNGKey(0))))
+    return {u for n, u in re.findall(r"length=(\d+)[^\]]*?unroll=(\d+)", text) if n == "8"}
+
+  assert newton_scan_unroll("fixed_unroll_chol_newton") == {"8"}
+  assert newton_scan_unroll("fixed_unroll_chol") == {"1"}
+  with pytest.raises(OptionError, match="newton_unroll .* needs solver_loop"):
+    make_env("umaze", image_size=None, newton_unroll=8)
+
+
 def test_unrolled_cholesky_against_float64_numpy():
   """cholesky_unrolled and cholesky_solve_unrolled (the maze solver's cholesky="unrolled") against
   NumPy's float64 factor and solve on random SPD matrices of the sizes they serve, batched

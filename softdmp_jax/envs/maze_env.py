@@ -72,6 +72,9 @@ class MazeOptions:
                             "robot of the batch converged) or fixed (always `iterations` "
                             "masked trips, no host round trip; envs.solver_patches)",
                             one_of("while", "fixed"))
+  newton_unroll: int = option(1, "lax.scan unroll of the fixed-trip loop (solver_loop = fixed), "
+                              "trips per rolled iteration (its `iterations`: the whole solve as "
+                              "straight code; envs.solver_patches)", positive_int)
   cholesky: str = option("unrolled", "MJX's Cholesky factorisations of nv x nv matrices (mass "
                          "matrix, implicit integrator, Newton step): unrolled (written out on "
                          "scalars, fused with the code around it, faster on a GPU; "
@@ -112,6 +115,9 @@ class MazeOptions:
     require(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
             ("control_period", "timestep"), f"control_period ({self.control_period}) must be "
             f"a multiple of timestep ({self.timestep})")
+    require(self.newton_unroll == 1 or self.solver_loop == "fixed",
+            ("newton_unroll", "solver_loop"), f"newton_unroll ({self.newton_unroll}) unrolls "
+            "the fixed-trip loop: it needs solver_loop = \"fixed\"")
     require(self.lidar_min < self.lidar_max, ("lidar_min", "lidar_max"),
             f"lidar_min ({self.lidar_min}) must be below lidar_max ({self.lidar_max})")
     require(self.image_size is None or (len(self.image_size) == 2
@@ -301,7 +307,7 @@ class MazeEnv(Env):
     unroll = o.ls_unroll or (o.ls_iterations if jax.default_backend() == "gpu" else 1)
     trips = o.iterations if o.solver_loop == "fixed" else None
     chol = o.cholesky == "unrolled"
-    solver_loop = (patched_solver(trips, unroll, chol)
+    solver_loop = (patched_solver(trips, unroll, chol, o.newton_unroll)
                    if trips is not None or unroll > 1 or chol
                    else contextlib.nullcontext())
 

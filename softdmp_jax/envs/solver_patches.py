@@ -44,16 +44,17 @@ from mujoco.mjx._src import smooth as _mjx_smooth
 from mujoco.mjx._src import solver as _mjx_solver
 
 
-def masked_scan_loop(cond_fun, body_fun, init_val, trips: int):
+def masked_scan_loop(cond_fun, body_fun, init_val, trips: int, unroll: int = 1):
   """`lax.while_loop(cond_fun, body_fun, init_val)` for loops known to end within `trips`
-  iterations: a scan of `trips` steps, each applying body_fun where cond_fun still holds."""
+  iterations: a scan of `trips` steps, each applying body_fun where cond_fun still holds,
+  `unroll` of them per rolled iteration."""
 
   def trip(val, _):
     go = cond_fun(val)
     new = body_fun(val)
     return jax.tree.map(lambda a, b: jax.numpy.where(go, a, b), new, val), None
 
-  return jax.lax.scan(trip, init_val, None, length=trips)[0]
+  return jax.lax.scan(trip, init_val, None, length=trips, unroll=unroll)[0]
 
 
 # beyond this size the written-out recurrence (n^3 / 6 scalar products) stops paying for itself
@@ -156,9 +157,12 @@ def _swapped(jax_of: dict):
 
 
 @contextlib.contextmanager
-def patched_solver(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool = False):
+def patched_solver(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: bool = False,
+                   newton_unroll: int = 1):
   """While tracing inside this block, MJX's solver loop runs exactly `trips` masked trips
-  (None: its own while loop), and its line search, a `lax.scan` over `lax.cond` of
+  (None: its own while loop), `newton_unroll` of them per rolled iteration (all `trips`: the
+  whole solve is one straight run of code, which XLA may fuse across trips and which copies
+  no loop carry between them), and its line search, a `lax.scan` over `lax.cond` of
   ls_iterations trips, is unrolled `ls_unroll` trips per rolled iteration. On a GPU each trip
   of a rolled scan is a few small kernels plus copies of its carry, once per Newton
   iteration and substep (docs/performance.md); unrolled trips are one straight run of code.
@@ -168,8 +172,11 @@ def patched_solver(trips: int | None, ls_unroll: int = 1, unrolled_cholesky: boo
     raise ValueError(f"trips must be >= 1, got {trips}")
   if ls_unroll < 1:
     raise ValueError(f"ls_unroll must be >= 1, got {ls_unroll}")
+  if newton_unroll < 1 or (newton_unroll > 1 and trips is None):
+    raise ValueError(f"newton_unroll must be >= 1, and 1 for the while loop (trips None); got "
+                     f"{newton_unroll} with trips {trips}")
   lax = dict(while_loop=(jax.lax.while_loop if trips is None else
-                         lambda c, b, x: masked_scan_loop(c, b, x, trips)),
+                         lambda c, b, x: masked_scan_loop(c, b, x, trips, newton_unroll)),
              scan=functools.partial(jax.lax.scan, unroll=ls_unroll))
   linalg = dict(cho_factor=cho_factor, cho_solve=cho_solve) if unrolled_cholesky else None
   jax_of = {_mjx_solver: _jax_with(lax, linalg)}

@@ -27,6 +27,9 @@ SOLVERS = {
     "chol": dict(cholesky="unrolled"),
     "library_chol": dict(cholesky="library"),
     "fixed_unroll_chol": dict(solver_loop="fixed", ls_unroll=20, cholesky="unrolled"),
+    # and the Newton trips unrolled too: one straight run of code per substep
+    "fixed_unroll_chol_newton": dict(solver_loop="fixed", ls_unroll=20, cholesky="unrolled",
+                                     newton_unroll=8),
     # half the substeps: the timestep 0.04 s with MuJoCo's contacts (refsafe raises their
     # time constant to 0.08 s), and with the default step's 0.04 s kept (refsafe off)
     "dt04": dict(timestep=0.04),

@@ -266,7 +266,8 @@ def test_masked_scan_loop_is_the_while_loop_at_any_unroll():
     for unroll in (1, 3, 8):
       got = jax.jit(lambda x, u=unroll: masked_scan_loop(cond, body, x, 8, u))(init)
       assert int(got[0]) == int(ref[0]) == stop and float(got[1]) == float(ref[1]), unroll
-  with pytest.raises(ValueError, match="1 for the while loop"), patched_solver(None, newton_unroll=2):
+  with pytest.raises(ValueError, match="1 for the while loop"), \
+      patched_solver(None, newton_unroll=2):
     pass
 
 

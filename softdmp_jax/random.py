@@ -1,7 +1,7 @@
 """Cheap counter-based uniforms for the inner loops of tabular learning.
 
-`jax.random` (threefry) costs about 12 ns per number on a 2-core CPU, which was two thirds
-of a tabular agent-step. Here each agent gets one threefry word per chunk of steps, and the
+`jax.random` (threefry) costs about 12 ns per number on a 2-core CPU, two thirds of a
+tabular agent-step with it. Here each agent gets one threefry word per chunk of steps, and the
 chunk's uniforms are an integer hash of (that word, a counter): Wellons' `triple32`
 (github.com/skeeto/hash-prospector, bias ~0.021, a full-avalanche 32-bit permutation)
 applied twice, about 1 ns per number. Streams stay per agent, so an agent's run does not

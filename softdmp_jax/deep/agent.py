@@ -21,8 +21,8 @@ as much). The price is an idle second network and an empty second buffer for SQL
 Acting ([softDMP] Section IV.B, `policies.behaviour_probs`): SQL from pi ∝ exp(eta Q);
 MaxPain from w pi+ + (1 - w) ¬pi- with hard-max weighting. Which etas the sub-policies act
 with is the agent's `behaviour` reading (policies.BEHAVIOURS: the backup's etas, greedy, or
-a Boltzmann temperature schedule); the paper does not say. The default, `greedy`, was
-chosen by the U-maze grid of the three readings (docs/reproduction.md): only under it does SQL
+a Boltzmann temperature schedule); the paper does not say. The default, `greedy`, is
+the choice of the U-maze grid of the three readings (docs/reproduction.md): only under it does SQL
 at eta = 0 avoid the walls, as the paper reports. Exploration on top (project choice): with
 probability eps_t a uniform action, eps_t decaying linearly from 1 to the agent's `epsilon`
 over `explore_steps`.

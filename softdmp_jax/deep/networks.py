@@ -6,7 +6,7 @@ ranges divided by the sensor's maximum range, one dense layer of 64 with ReLU. T
 are concatenated and go through a dense layer of 256 with ReLU to one Q-value per action.
 On GPUs the convolutions are patch matmuls (`PatchConv`): the grid `vmap`s the networks over
 agents, each with its own kernels, and a vmapped `lax.conv` becomes a grouped convolution
-with one group per agent, which was 1.5x slower for a whole step (docs/performance.md).
+with one group per agent, which makes a whole step 1.5x slower (docs/performance.md).
 `conv = "patches_bf16"` builds the patches and multiplies them in bfloat16 with float32
 accumulation (parameters stay float32): the uint8 frames are exact in bfloat16 and their 1/255
 scale is applied after the product, so only the kernels and the second layer's activations

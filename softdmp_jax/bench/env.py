@@ -190,8 +190,9 @@ def main(args, spec=None) -> int:
         r = measure(env, b, steps, profile_dir=args.profile if traced else None)
         r["sensors"], r["solver"] = sensors_name, solver
         r["physics"] = {k: getattr(env.options, k) for k in (
-            "solver", "solver_loop", "iterations", "ls_iterations", "ls_unroll", "cholesky",
-            "tolerance", "max_contacts", "timestep")}
+            "solver", "solver_loop", "newton_unroll", "iterations", "ls_iterations", "ls_unroll",
+            "substep_unroll", "cholesky", "tolerance", "max_contacts", "contact_timeconst",
+            "timestep")}
         base = next((x for x in rows if x["sensors"] == sensors_name and x["batch"] == b), None)
         if base is not None:
           r["vs_first_solver"] = r["env_steps_per_s"] / base["env_steps_per_s"]

@@ -30,6 +30,7 @@ def test_the_reports_mechanism_table_is_the_folders():
   cannot leave the report with other numbers."""
   from softdmp_jax.analysis.tables import mechanism_table
 
+  cells = lambda line: [c.strip() for c in line.strip("|").split(" | ")]
   lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
   top = next(i for i, line in enumerate(lines)
              if line.startswith("| configuration | U-maze: from pi+"))
@@ -37,9 +38,9 @@ def test_the_reports_mechanism_table_is_the_folders():
   for line in lines[top + 2:]:
     if not line.startswith("| "):
       break
-    rows.append([c.strip() for c in line.strip("|").split(" | ")])
+    rows.append(cells(line))
   for column, folder in ((1, "fig7_fast_umaze"), (5, "fig7_fast_tmaze")):
-    want = [[c.strip() for c in line.strip("|").split(" | ")]
+    want = [cells(line)
             for line in mechanism_table(ROOT / "docs" / "results" / folder).splitlines()[2:]]
     assert len(rows) == len(want) == 11, folder
     for got, (_, window, plus, free, contact, walls, routed) in zip(rows, want):

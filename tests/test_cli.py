@@ -348,11 +348,19 @@ def test_redraw_rebuilds_a_sweep_from_its_files(tmaze_sweep, tmp_path, capsys):
 def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
   """`softdmp table` prints a sweep's configurations as summary.csv has them (success over
   the agents' own last quarter with its interval, the best in bold, the flags of a
-  configuration still rising) and each claim's VERDICT row of claims.csv, per folder."""
+  configuration still rising, with untrained modules or with agents at 0 success) and each
+  claim's VERDICT row of claims.csv, per folder."""
   folder = tmp_path / "tmaze"
   shutil.copytree(tmaze_sweep, folder)
   rows = list(csv.DictReader(open(folder / "summary.csv")))
+  seeds = list(csv.DictReader(open(folder / "seeds.csv")))
+  for r in rows:  # the flag counts the agents' rows at 0 success over their last quarter
+    mine = [s for s in seeds if s["label"] == r["label"]]
+    assert int(r["seeds_at_zero_success"]) == sum(
+        float(s["success_own_last_quarter"]) == 0 for s in mine)
+    assert all(int(s["goal_episodes"]) > 0 for s in mine if float(s["success_own_last_quarter"]))
   rows[1]["success_still_rising"], rows[2]["untrained_seeds"] = "True", "2"
+  rows[3]["seeds_at_zero_success"] = "3"
   results.save_csv(folder / "summary.csv", rows)
   out = tmp_path / "t.md"
   assert cli.main(["table", str(folder), str(tmaze_sweep), "--out", str(out)]) == 0
@@ -369,6 +377,7 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
   assert "still rising" in lines[rows[1]["label"]]
   assert "| DMP | last quarter |" in mechanism  # the mechanism table follows the folder's
   assert "2 seeds untrained" in lines[rows[2]["label"]]
+  assert "3 seeds at 0 success" in lines[rows[3]["label"]]
   verdicts = [r for r in csv.DictReader(open(folder / "claims.csv"))
               if r["comparison"] == "VERDICT"]
   claim1 = next(r for r in verdicts if r["claim"] == "1")
@@ -494,6 +503,8 @@ def test_each_agent_is_judged_on_its_own_last_quarter():
   assert [r["reached_min_success"] for r in rows] == [True, True, False]
   assert [r["untrained_module"] for r in rows] == [False, False, True]
   assert [r["episodes_recorded"] for r in rows] == [8, 3, 8]
+  # goals within each agent's recorded episodes only: the second's 4th slot is past its 3
+  assert [r["goal_episodes"] for r in rows] == [4, 1, 7]
   # the third agent's last quarter is over its first 8 of 20 episodes: said, not silent
   warning = past_record_warning(spec, per_run)
   assert warning.startswith("1 agent finished more episodes than learning.max_episodes = 8")

@@ -50,6 +50,14 @@ def own_last_quarter(x: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
   return _own_mean(x, np.maximum(n - np.maximum(1, n // 4), 0), n)
 
 
+def goal_episodes(success: np.ndarray, count: np.ndarray, cap: int) -> np.ndarray:
+  """Per agent, how many of its recorded episodes, min(count, cap) of them, reached the goal
+  (0: it never found the goal, not even while exploring)."""
+  n = np.minimum(np.asarray(count), cap)
+  recorded = np.arange(np.shape(success)[1])[None] < n[:, None]
+  return (np.asarray(success, np.float64) * recorded).sum(1).round().astype(int)
+
+
 def seed_mean(per_seed: np.ndarray) -> float:
   """The mean of per-agent values over the agents that have one (NaN where none has)."""
   x = np.asarray(per_seed, np.float64)
@@ -100,12 +108,14 @@ def per_seed_rows(spec: Spec, per_run) -> list[dict]:
     own = {k: own_last_quarter(d[k], d["count"], cap)
            for k in ("success", "length", "collisions")}
     rise = own_last_quarter_rise(d["success"], d["count"], cap)
+    at_goal = goal_episodes(d["success"], d["count"], cap)
     has_diag = "updates" in d  # files written before the diagnostics lack them
     untrained = untrained_modules(run.method, d["updates"]) if has_diag else None
     for j in range(len(d["count"])):
       row = {"label": run.label, "method": run.method, "eta": eta_text(run),
              "seed": first + j, "episodes": int(d["count"][j]),
              "episodes_recorded": int(min(d["count"][j], cap)),
+             "goal_episodes": int(at_goal[j]),
              "success_own_last_quarter": float(own["success"][j]),
              "step_length_own_last_quarter": float(own["length"][j]),
              "collisions_own_last_quarter": float(own["collisions"][j]),
@@ -187,6 +197,10 @@ def diagnostics(run: Run, d: dict, length, coll, common: int, tail) -> dict:
       # a success rate lies in [0, 1]: the t interval's ends are cut there (no coverage lost)
       "success_own_ci95": "[{:.2f}, {:.2f}]".format(*np.clip(mean_ci(own), 0.0, 1.0)),
       "seeds_at_min_success": int((own >= MIN_SUCCESS).sum()),
+      # agents that did not reach the goal once in their own last quarter (those that never
+      # reached it at all among them, seeds.csv's goal_episodes 0): they are in the mean
+      # above, and `softdmp table` flags them
+      "seeds_at_zero_success": int((own == 0).sum()),
       # a learning curve that has not flattened: success still rising within the last quarter.
       # False only means no rise was detected; a slow rise can hide in the seeds' noise
       # (docs/reproduction.md)

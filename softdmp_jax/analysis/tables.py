@@ -15,7 +15,8 @@ from softdmp_jax.analysis.claims import CLAIM_NAMES
 # summary.csv's columns that the configuration table reads (summaries.summarize writes them)
 SUMMARY_COLUMNS = ("label", "seeds", "episodes_mean", "success_own_last_quarter",
                    "success_own_ci95", "step_length_last_quarter", "collisions_last_quarter",
-                   "success_still_rising", "untrained_seeds", "seeds_past_record")
+                   "success_still_rising", "untrained_seeds", "seeds_past_record",
+                   "seeds_at_zero_success")
 CLAIM_COLUMNS = ("claim", "comparison", "outcome", "evidence", "detail")
 
 
@@ -67,11 +68,13 @@ def _check_current(folder: pathlib.Path, rows: list[dict]) -> None:
 
 def _flags(row: dict) -> str:
   """Why a configuration's numbers need a second look: still rising by the rise test, a
-  module that never trained, seeds past the episode record."""
+  module that never trained, seeds past the episode record, seeds that did not reach the
+  goal once in their own last quarter."""
   flags = []
   if row["success_still_rising"] == "True":
     flags.append("still rising")
-  for column, what in (("untrained_seeds", "untrained"), ("seeds_past_record", "past record")):
+  for column, what in (("untrained_seeds", "untrained"), ("seeds_past_record", "past record"),
+                       ("seeds_at_zero_success", "at 0 success")):
     n = int(float(row[column] or 0))
     if n:
       flags.append(f"{n} seed{'s' * (n > 1)} {what}")

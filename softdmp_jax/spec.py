@@ -38,7 +38,6 @@ def completed(cfg: dict) -> dict:
   return {**cfg, **{s: {**keys, **cfg.get(s, {})} for s, keys in ABSENT_MEANS.items()}}
 
 
-
 @dataclasses.dataclass(frozen=True)
 class Run:
   """One [[run]]: a labelled configuration of one of the paper's methods

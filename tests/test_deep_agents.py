@@ -279,6 +279,26 @@ def test_smoke_sweep_diagnostics(smoke):
   np.testing.assert_array_equal(g["tail_value_n"].sum(1), g["steps"] // 4)
 
 
+def _check_trace(path, steps, maxpain):
+  """A rollout's trace: one row per step, and the greedy actions are those of the Q values
+  it records (at MaxPain agents, of the module the recorded hard-max weight picked, which is
+  1 exactly where V+ >= |V-|)."""
+  import csv
+
+  rows = list(csv.DictReader(path.open()))
+  assert len(rows) == steps
+  mods = ("q_plus", "q_minus") if maxpain else ("q",)
+  assert ("from_plus" in rows[0]) == maxpain
+  for r in rows:
+    q = np.array([[float(r[f"{m}_a{a}"]) for a in range(5)] for m in mods])
+    acting = 0
+    if maxpain:
+      plus = float(r["v_q_plus"]) >= abs(float(r["v_q_minus"]))
+      assert int(r["from_plus"]) == plus, r
+      acting = 0 if plus else 1
+    assert int(r["action"]) == int(np.argmax(q[acting])), r
+
+
 @pytest.mark.slow
 def test_rollout_of_a_trained_agent(smoke, tmp_path, capsys):
   """params.npz holds every agent's final parameters ([agents, modules, ...] per leaf), and
@@ -295,7 +315,9 @@ def test_rollout_of_a_trained_agent(smoke, tmp_path, capsys):
   assert cli.main(["rollout", str(smoke), "--run", "DQN", "--seed", "1", "--steps", "12",
                    "--out", str(out)]) == 0
   assert Image.open(out).n_frames == 13
-  assert "12 steps of DQN (seed 1)" in capsys.readouterr().out
+  log = capsys.readouterr().out
+  assert "12 steps of DQN (seed 1)" in log and "in contact" in log and "(per step: dqn.csv)" in log
+  _check_trace(tmp_path / "dqn.csv", 12, maxpain=False)
   assert cli.main(["rollout", str(smoke), "--run", "nope"]) == 2
   assert "no configuration 'nope'" in capsys.readouterr().err
   assert cli.main(["rollout", str(smoke), "--run", "DQN", "--seed", "5"]) == 2
@@ -310,6 +332,8 @@ def test_rollout_of_a_trained_agent(smoke, tmp_path, capsys):
   gifs = sorted((folder / "rollouts").glob("*.gif"))
   assert 1 <= len(gifs) <= 2 and "best configuration: " in log and "now keeps only agents" in log
   assert all(Image.open(p).n_frames <= 13 for p in gifs)
+  for p in gifs:  # the best configuration, and the best softDMP where it is another
+    _check_trace(p.with_suffix(".csv"), Image.open(p).n_frames - 1, "softdmp" in p.name)
   with np.load(folder / "params.npz") as f:
     kept = list(f["agents"])
     assert len(kept) == len(gifs) and all(f[k].shape[0] == len(kept) for k in shapes)

@@ -6,16 +6,21 @@ the sweep built them. The robot then acts from its networks with its acting read
 (`learning.behaviour`) and no exploration, from the maze's start, and each control step
 becomes one frame of an animation: the map with the path so far, the camera frame the
 networks saw and the lidar scan. GIF through Pillow, MP4 through ffmpeg where it is
-installed.
+installed. Beside it a CSV traces what the agent acted on at each step: every module's Q
+values and value MM_eta Q at the backup's eta, which sub-policy the hard-max weight chose, the
+action, the reward and whether the robot touched a wall.
 """
 from __future__ import annotations
 
+import csv
 import dataclasses
 import pathlib
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from softdmp_jax import operators as ops
 from softdmp_jax import plots, results
 from softdmp_jax.analysis import summaries
 from softdmp_jax.deep.agent import make_train
@@ -23,7 +28,8 @@ from softdmp_jax.deep.sweep import build_env, grid_hparams
 from softdmp_jax.envs.layout import load_layout
 from softdmp_jax.envs.render import draw_top_down
 from softdmp_jax.parallel import lower_as_a_fresh_process
-from softdmp_jax.policies import acting_etas, behaviour_probs, sample_action
+from softdmp_jax.policies import (acting_etas, acts_from_plus, behaviour_probs, is_maxpain,
+                                  sample_action)
 from softdmp_jax.spec import Spec
 
 plt = plots.plt
@@ -95,10 +101,15 @@ def _build(spec: Spec, layout):
       a = sample_action(behaviour_probs(hp.learner, q, hp, eta_act), 0.0, u[0], u[1])
       nxt = env.step(state, a)
       goal = nxt.info["episode_metrics"]["success"]
-      return nxt, (nxt.data.qpos, nxt.obs, a, nxt.reward, nxt.done | nxt.truncated, goal)
+      return nxt, (nxt.data.qpos, nxt.obs, a, nxt.reward, nxt.done | nxt.truncated, goal, q,
+                   nxt.info["collision"])
     return jax.lax.scan(body, start, keys)[1]
 
   return env, jax.jit(env.reset), jax.jit(run_all)
+
+
+MODULE_NAMES = {False: ("q",), True: ("q_plus", "q_minus")}
+STEP_KEYS = ("action", "reward", "ended", "goal", "collision", "q", "v", "from_plus")
 
 
 def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
@@ -106,21 +117,74 @@ def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
   """`steps` control steps of agent `index` of the sweep from the maze's start (the
   boltzmann reading at the temperature its `episodes_done` episodes had lowered it to): per step
   (and the start) the pose qpos [steps + 1, 3], the observations, and per step the action,
-  reward, whether an episode ended there (the env then resets, as in training) and whether
-  it ended at the goal."""
+  reward, whether an episode ended there (the env then resets, as in training), whether
+  it ended at the goal, whether the robot touched a wall, and the module values the agent
+  acted on: q [steps, modules, actions], v = MM_eta q at the backup's etas [steps, modules]
+  and, for the MaxPain methods, from_plus (the hard-max weight: 1 where pi+ acted)."""
   env, reset, run_all = _program(spec)
   run = spec.runs[index // spec.seeds.count]
   hp = jax.tree.map(lambda x: x[0], grid_hparams((run,), 1, spec.defaults))
   eta_act = acting_etas(hp.behaviour, hp.eta, hp.tau0 / (1.0 + episodes_done * hp.tau_k))
   k_reset, k_act = jax.random.split(jax.random.key(seed))
   start = reset(k_reset)
-  qpos, obs, action, reward, ended, goal = run_all(
+  qpos, obs, action, reward, ended, goal, q, collision = run_all(
       params, hp, eta_act, start, jax.random.split(k_act, steps))
   cat = lambda a, b: np.concatenate([np.asarray(a)[None], np.asarray(b)])
+  q_m = jnp.moveaxis(q, 0, -1)  # [modules, actions, steps]: the policies' agents-trailing layout
+  v = np.asarray(ops.mellowmax(q_m, hp.eta.reshape(-1, 1), axis=1)).T
+  from_plus = (np.asarray(acts_from_plus(q_m, hp)) if is_maxpain(run.method) else None)
+  modules = MODULE_NAMES[is_maxpain(run.method)]  # a one-module learner's second is unused
+  n = len(modules)
   return {"env": env, "qpos": cat(start.data.qpos, qpos),
           "obs": jax.tree.map(cat, start.obs, obs), "action": np.asarray(action),
           "reward": np.asarray(reward), "ended": np.asarray(ended),
-          "goal": np.asarray(ended) & np.asarray(goal)}
+          "goal": np.asarray(ended) & np.asarray(goal), "collision": np.asarray(collision),
+          "q": np.asarray(q)[:, :n], "v": v[:, :n], "from_plus": from_plus, "modules": modules}
+
+
+def write_trace(roll: dict, out) -> pathlib.Path:
+  """The rollout's steps as CSV: step, action, reward, collision, episode_end, goal,
+  from_plus (MaxPain), then per module (q, or q_plus and q_minus) its value v_<module> and
+  its Q per action <module>_a<i>."""
+  mods = roll["modules"]
+  n_act = roll["q"].shape[-1]
+  head = ["step", "action", "reward", "collision", "episode_end", "goal"]
+  plus = roll["from_plus"] is not None
+  if plus:
+    head.append("from_plus")
+  head += [f"v_{m}" for m in mods]
+  head += [f"{m}_a{a}" for m in mods for a in range(n_act)]
+  out = pathlib.Path(out)
+  with out.open("w", newline="") as f:
+    w = csv.writer(f)
+    w.writerow(head)
+    for t in range(len(roll["action"])):
+      row = [t, int(roll["action"][t]), f"{roll['reward'][t]:.4g}", int(roll["collision"][t]),
+             int(roll["ended"][t]), int(roll["goal"][t])]
+      if plus:
+        row.append(int(roll["from_plus"][t]))
+      row += [f"{x:.6g}" for x in roll["v"][t]]
+      row += [f"{x:.6g}" for x in roll["q"][t].reshape(-1)]
+      w.writerow(row)
+  return out
+
+
+def trace_summary(roll: dict) -> str:
+  """One line on what the rollout's agent acted on: the share of steps in wall contact, from
+  pi+ (MaxPain), and the median gap between the best and second-best action of the module
+  that acted, at steps in contact and free (how clearly its Q separates the actions)."""
+  q = roll["q"]
+  acting = (np.zeros(len(q), int) if roll["from_plus"] is None
+            else np.where(roll["from_plus"] > 0, 0, 1))
+  q_act = q[np.arange(len(q)), acting]  # ¬pi- acts greedily on Q- as well: the least pain
+  top2 = np.sort(q_act, axis=-1)[:, -2:]
+  gap = top2[:, 1] - top2[:, 0]
+  contact = roll["collision"].astype(bool)
+  med = lambda m: f"{np.median(gap[m]):.3g}" if m.any() else "-"
+  plus = ("" if roll["from_plus"] is None
+          else f", from pi+ {np.mean(roll['from_plus']):.0%}")
+  return (f"in contact {contact.mean():.0%} of steps{plus}; the acting module's gap between "
+          f"its best two actions, median: {med(contact)} in contact, {med(~contact)} free")
 
 
 def animate(roll: dict, out, title: str, fps: int = 10) -> pathlib.Path:
@@ -174,13 +238,14 @@ def first_episode(roll: dict) -> dict:
   n = int(ends[0]) + 1
   return {**roll, "qpos": roll["qpos"][:n + 1], "obs": jax.tree.map(lambda x: x[:n + 1],
                                                                      roll["obs"]),
-          **{k: roll[k][:n] for k in ("action", "reward", "ended", "goal")}}
+          **{k: roll[k][:n] for k in STEP_KEYS if roll[k] is not None}}
 
 
 def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=None,
                   fps: int = 10, log=print, one_episode: bool = False) -> pathlib.Path:
   """Roll out and animate the agent (`label`, `seed`) of the sweep in `folder` (`spec`, its
-  config.json); returns the animation's path (default folder/rollouts/LABEL_seedJ.gif).
+  config.json), its trace beside the animation (write_trace, the same name .csv); returns the
+  animation's path (default folder/rollouts/LABEL_seedJ.gif).
   one_episode: stop the animation where the first episode ends (at most `steps`)."""
   index = agent_index(spec, label, seed)
   params = load_agent_params(folder, index)
@@ -195,8 +260,9 @@ def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=Non
   out = (pathlib.Path(out) if out else
          pathlib.Path(folder) / "rollouts" / f"{safe}_seed{seed}.gif")
   animate(roll, out, f"{spec.name}: {label}, seed {seed}", fps)
+  trace = write_trace(roll, out.with_suffix(".csv"))
   log(f"{out}: {steps} steps of {label} (seed {seed}), {int(roll['ended'].sum())} episode "
-      f"ends, {goals} at the goal")
+      f"ends, {goals} at the goal; {trace_summary(roll)} (per step: {trace.name})")
   return out
 
 

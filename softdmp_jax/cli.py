@@ -178,9 +178,10 @@ def _cmd_rollout(args) -> int:
   from softdmp_jax.config import ConfigError, saved_spec
   from softdmp_jax.envs.layout import LayoutError
 
-  if args.steps < 1:
-    print(f"softdmp: --steps must be a positive integer, got {args.steps}", file=sys.stderr)
-    return 2
+  for flag, value in (("--steps", args.steps), ("--frame-every", args.frame_every)):
+    if value < 1:
+      print(f"softdmp: {flag} must be a positive integer, got {value}", file=sys.stderr)
+      return 2
   try:
     from softdmp_jax.deep.rollout import RolloutError, report_rollouts, rollout_agent
 
@@ -194,13 +195,15 @@ def _cmd_rollout(args) -> int:
       if args.run is not None or args.out is not None:
         raise RolloutError("--report picks its agents and names their files: drop --run and "
                            "--out")
-      report_rollouts(args.folder, spec, args.steps, args.keep_params, args.fps)
+      report_rollouts(args.folder, spec, args.steps, args.keep_params, args.fps,
+                      every=args.frame_every)
     elif args.run is None:
       raise RolloutError("name the agent with --run LABEL [--seed J], or use --report")
     else:
       if args.keep_params:
         raise RolloutError("--keep-params goes with --report")
-      rollout_agent(args.folder, spec, args.run, args.seed, args.steps, args.out, args.fps)
+      rollout_agent(args.folder, spec, args.run, args.seed, args.steps, args.out, args.fps,
+                    every=args.frame_every)
   except (RolloutError, ConfigError, LayoutError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -380,6 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
   sp.add_argument("--out", default=None, help="GIF or MP4 path (default "
                   "FOLDER/rollouts/LABEL_seedJ.gif)")
   sp.add_argument("--fps", type=int, default=10, help="frames per second")
+  sp.add_argument("--frame-every", type=int, default=1, metavar="K", help="draw every K-th "
+                  "control step and the last (smaller files for long episodes; the CSV trace "
+                  "keeps every step)")
   sp.add_argument("--report", action="store_true", help="instead of --run: the first episode "
                   "of the agents a report shows (the best configuration's and the best "
                   "softDMP's median-seed agent), into FOLDER/rollouts/")

@@ -318,6 +318,12 @@ def test_rollout_of_a_trained_agent(smoke, tmp_path, capsys):
   log = capsys.readouterr().out
   assert "12 steps of DQN (seed 1)" in log and "in contact" in log and "(per step: dqn.csv)" in log
   _check_trace(tmp_path / "dqn.csv", 12, maxpain=False)
+  assert cli.main(["rollout", str(smoke), "--run", "DQN", "--seed", "1", "--steps", "12",
+                   "--frame-every", "5", "--out", str(tmp_path / "sparse.gif")]) == 0
+  assert Image.open(tmp_path / "sparse.gif").n_frames == 4  # steps 0, 5, 10 and the last, 12
+  _check_trace(tmp_path / "sparse.csv", 12, maxpain=False)
+  assert cli.main(["rollout", str(smoke), "--run", "DQN", "--frame-every", "0"]) == 2
+  assert "--frame-every must be a positive integer" in capsys.readouterr().err
   assert cli.main(["rollout", str(smoke), "--run", "nope"]) == 2
   assert "no configuration 'nope'" in capsys.readouterr().err
   assert cli.main(["rollout", str(smoke), "--run", "DQN", "--seed", "5"]) == 2

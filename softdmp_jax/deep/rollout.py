@@ -187,9 +187,10 @@ def trace_summary(roll: dict) -> str:
           f"its best two actions, median: {med(contact)} in contact, {med(~contact)} free")
 
 
-def animate(roll: dict, out, title: str, fps: int = 10) -> pathlib.Path:
+def animate(roll: dict, out, title: str, fps: int = 10, every: int = 1) -> pathlib.Path:
   """Write the rollout as an animation (GIF, or MP4 where ffmpeg is installed): the map with
-  the path so far, the camera frame and the lidar scan of each step."""
+  the path so far, the camera frame and the lidar scan of each step. every: draw only every
+  `every`-th step and the last (a 1,000-step episode at 4 is a quarter of the file)."""
   from matplotlib import animation
 
   env, qpos, obs = roll["env"], roll["qpos"], roll["obs"]
@@ -222,7 +223,8 @@ def animate(roll: dict, out, title: str, fps: int = 10) -> pathlib.Path:
 
   out = pathlib.Path(out)
   out.parent.mkdir(parents=True, exist_ok=True)
-  anim = animation.FuncAnimation(fig, frame, frames=len(qpos), blit=False)
+  frames = sorted(set(range(0, len(qpos), every)) | {len(qpos) - 1})
+  anim = animation.FuncAnimation(fig, frame, frames=frames, blit=False)
   writer = (animation.FFMpegWriter(fps=fps) if out.suffix == ".mp4" else
             animation.PillowWriter(fps=fps))
   anim.save(out, writer=writer)
@@ -242,11 +244,13 @@ def first_episode(roll: dict) -> dict:
 
 
 def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=None,
-                  fps: int = 10, log=print, one_episode: bool = False) -> pathlib.Path:
+                  fps: int = 10, log=print, one_episode: bool = False,
+                  every: int = 1) -> pathlib.Path:
   """Roll out and animate the agent (`label`, `seed`) of the sweep in `folder` (`spec`, its
   config.json), its trace beside the animation (write_trace, the same name .csv); returns the
   animation's path (default folder/rollouts/LABEL_seedJ.gif).
-  one_episode: stop the animation where the first episode ends (at most `steps`)."""
+  one_episode: stop the animation where the first episode ends (at most `steps`).
+  every: animate every `every`-th step (animate's); the trace keeps every step."""
   index = agent_index(spec, label, seed)
   params = load_agent_params(folder, index)
   with np.load(pathlib.Path(folder) / "agents.npz") as f:
@@ -259,7 +263,7 @@ def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=Non
   safe = "".join(c if c.isalnum() else "_" for c in label).strip("_")
   out = (pathlib.Path(out) if out else
          pathlib.Path(folder) / "rollouts" / f"{safe}_seed{seed}.gif")
-  animate(roll, out, f"{spec.name}: {label}, seed {seed}", fps)
+  animate(roll, out, f"{spec.name}: {label}, seed {seed}", fps, every)
   trace = write_trace(roll, out.with_suffix(".csv"))
   log(f"{out}: {steps} steps of {label} (seed {seed}), {int(roll['ended'].sum())} episode "
       f"ends, {goals} at the goal; {trace_summary(roll)} (per step: {trace.name})")
@@ -267,7 +271,7 @@ def rollout_agent(folder, spec: Spec, label: str, seed: int, steps: int, out=Non
 
 
 def report_rollouts(folder, spec: Spec, steps: int, keep: bool = False, fps: int = 10,
-                    log=print) -> list[pathlib.Path]:
+                    log=print, every: int = 1) -> list[pathlib.Path]:
   """Animate the agents a report shows (summaries.report_agents, from the folder's
   agents.npz): each one's first episode, at most `steps` control steps, into
   folder/rollouts/. keep: then rewrite params.npz to hold only those agents' parameters
@@ -281,7 +285,7 @@ def report_rollouts(folder, spec: Spec, steps: int, keep: bool = False, fps: int
   for pick in picks:
     log(f"  {pick['why']}: {pick['label']}, median seed {pick['seed']}")
     paths.append(rollout_agent(folder, spec, pick["label"], pick["seed"], steps, fps=fps,
-                               log=log, one_episode=True))
+                               log=log, one_episode=True, every=every))
   if keep:
     try:
       kept = results.keep_params(folder / "params.npz",

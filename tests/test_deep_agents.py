@@ -339,7 +339,8 @@ def test_rollout_of_a_trained_agent(smoke, tmp_path, capsys):
   assert 1 <= len(gifs) <= 2 and "best configuration: " in log and "now keeps only agents" in log
   assert all(Image.open(p).n_frames <= 13 for p in gifs)
   for p in gifs:  # the best configuration, and the best softDMP where it is another
-    _check_trace(p.with_suffix(".csv"), Image.open(p).n_frames - 1, "softdmp" in p.name)
+    maxpain = p.name.lower().startswith(("dmp", "softdmp"))
+    _check_trace(p.with_suffix(".csv"), Image.open(p).n_frames - 1, maxpain)
   with np.load(folder / "params.npz") as f:
     kept = list(f["agents"])
     assert len(kept) == len(gifs) and all(f[k].shape[0] == len(kept) for k in shapes)

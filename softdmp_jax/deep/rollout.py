@@ -176,7 +176,7 @@ def trace_summary(roll: dict) -> str:
   q = roll["q"]
   acting = (np.zeros(len(q), int) if roll["from_plus"] is None
             else np.where(roll["from_plus"] > 0, 0, 1))
-  q_act = q[np.arange(len(q)), acting]  # ¬pi- acts greedily on Q- as well: the least pain
+  q_act = q[np.arange(len(q)), acting]  # ¬pi- favours Q-'s largest values: the least pain
   top2 = np.sort(q_act, axis=-1)[:, -2:]
   gap = top2[:, 1] - top2[:, 0]
   contact = roll["collision"].astype(bool)

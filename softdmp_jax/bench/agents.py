@@ -27,7 +27,7 @@ from softdmp_jax.deep.agent import (DeepConfig, DeepHParams, hparams_for, make_t
                                    needs_separate_buffers, stack_hparams)
 from softdmp_jax.deep.networks import resolve_conv
 from softdmp_jax.envs.maze_env import make_env
-from softdmp_jax.envs.solvers import SOLVERS
+from softdmp_jax.envs.solvers import PHYSICS_KEYS, SOLVERS
 from softdmp_jax.parallel import check_fits
 
 GAZEBO_STEP_S = 0.2
@@ -138,13 +138,9 @@ def measure(setup: Setup) -> tuple[dict, Prepared]:
   rate = agents * steps / run_s
   o = env.options
   row = {**setup.info, "agents": agents, "steps": steps, "buffer_size": cfg.buffer_size,
-         "conv": resolve_conv(cfg.conv), "ls_iterations": o.ls_iterations,
-         "iterations": o.iterations, "tolerance": o.tolerance, "solver_loop": o.solver_loop,
-         "newton_unroll": o.newton_unroll, "ls_unroll": o.ls_unroll,
-         "substep_unroll": o.substep_unroll, "cholesky": o.cholesky, "physics_solver": o.solver,
-         "max_contacts": o.max_contacts, "contact_timeconst": o.contact_timeconst,
-         "timestep": o.timestep, "substeps": o.substeps,
-         "robots": cfg.robots,
+         "conv": resolve_conv(cfg.conv),
+         **{"physics_solver" if k == "solver" else k: getattr(o, k) for k in PHYSICS_KEYS},
+         "substeps": o.substeps, "robots": cfg.robots,
          "init_s": init_s, "compile_s": compile_s,
          "run_s": run_s, "agent_steps_per_s": rate, "robot_steps_per_s": rate * cfg.robots,
          "step_ms": 1e3 * run_s / steps,

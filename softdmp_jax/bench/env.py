@@ -18,7 +18,7 @@ import numpy as np
 
 from softdmp_jax import results
 from softdmp_jax.envs.maze_env import make_env
-from softdmp_jax.envs.solvers import SOLVERS
+from softdmp_jax.envs.solvers import PHYSICS_KEYS, SOLVERS
 
 GAZEBO_STEPS_PER_S = 5.0  # one robot, real time, 0.2 s per control step
 
@@ -189,10 +189,7 @@ def main(args, spec=None) -> int:
                   and solver == (args.solver or ["default"])[0])
         r = measure(env, b, steps, profile_dir=args.profile if traced else None)
         r["sensors"], r["solver"] = sensors_name, solver
-        r["physics"] = {k: getattr(env.options, k) for k in (
-            "solver", "solver_loop", "newton_unroll", "iterations", "ls_iterations", "ls_unroll",
-            "substep_unroll", "cholesky", "tolerance", "max_contacts", "contact_timeconst",
-            "timestep")}
+        r["physics"] = {k: getattr(env.options, k) for k in PHYSICS_KEYS}
         base = next((x for x in rows if x["sensors"] == sensors_name and x["batch"] == b), None)
         if base is not None:
           r["vs_first_solver"] = r["env_steps_per_s"] / base["env_steps_per_s"]

@@ -132,8 +132,9 @@ def rollout(spec: Spec, params: dict, index: int, steps: int, seed: int = 0,
   cat = lambda a, b: np.concatenate([np.asarray(a)[None], np.asarray(b)])
   q_m = jnp.moveaxis(q, 0, -1)  # [modules, actions, steps]: the policies' agents-trailing layout
   v = np.asarray(ops.mellowmax(q_m, hp.eta.reshape(-1, 1), axis=1)).T
-  from_plus = (np.asarray(acts_from_plus(q_m, hp)) if is_maxpain(run.method) else None)
-  modules = MODULE_NAMES[is_maxpain(run.method)]  # a one-module learner's second is unused
+  maxpain = is_maxpain(run.method)
+  from_plus = np.asarray(acts_from_plus(q_m, hp)) if maxpain else None
+  modules = MODULE_NAMES[maxpain]  # a one-module learner's second is unused
   n = len(modules)
   return {"env": env, "qpos": cat(start.data.qpos, qpos),
           "obs": jax.tree.map(cat, start.obs, obs), "action": np.asarray(action),

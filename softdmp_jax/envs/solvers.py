@@ -38,3 +38,10 @@ SOLVERS = {
     "fixed_unroll_it4": dict(solver_loop="fixed", ls_unroll=20, iterations=4),
     "fixed_unroll_it2": dict(solver_loop="fixed", ls_unroll=20, iterations=2),
 }
+
+# The MazeOptions fields that make up a run's physics, which the presets set and the
+# benchmarks record beside each timing.
+PHYSICS_KEYS = ("solver", "solver_loop", "newton_unroll", "iterations", "ls_iterations",
+                "ls_unroll", "substep_unroll", "cholesky", "tolerance", "max_contacts",
+                "contact_timeconst", "timestep")
+assert all(set(p) <= set(PHYSICS_KEYS) for p in SOLVERS.values())

@@ -25,7 +25,8 @@ KINDS = ("qvi", "tabular_learning", *DEEP_KINDS)
 # been written before the key existed, each with the value every run without it had: such a
 # file reads as having that value, and merges with a run that states it.
 ABSENT_MEANS = {"env": {"solver": "newton", "solver_loop": "while", "ls_unroll": 0,
-                        "cholesky": "library", "contact_timeconst": 0.0, "newton_unroll": 1},
+                        "cholesky": "library", "contact_timeconst": 0.0, "newton_unroll": 1,
+                        "impl": "jax", "warp_robots": 32768},
                 "learning": {"first_seed": 0, "keep_checkpoint": False,
                              "updates_per_step": 1}}
 

@@ -99,6 +99,13 @@ def prepare(specs: list[Spec | dict], out_root: str | pathlib.Path = "results") 
     problem = joint_problem(specs)
     if problem:
       raise ConfigError(f"these sweeps cannot run as one program: {problem}")
+  if specs[0].kind == "maze_learning":
+    from softdmp_jax.envs.maze_env import warp_problem
+
+    robots = sum(len(s.runs) * s.seeds.count for s in specs) * specs[0].learner.robots
+    problem = warp_problem(specs[0].env, len(specs), robots)
+    if problem:
+      raise ConfigError(problem)
   root = pathlib.Path(out_root)
   folders = [ResultsFolder(root / s.name) for s in specs]
   work = folders[0] if len(specs) == 1 else ResultsFolder(

@@ -957,3 +957,20 @@ def test_the_report_animates_the_best_and_the_best_softdmp_median_seed():
   assert report_agents(best_is_soft) == [{"label": "sep", "seed": 1, "why": "best configuration"}]
   with pytest.raises(ValueError, match="no agents"):
     report_agents([])
+
+
+@pytest.mark.parametrize("configs,overrides,fragment", [
+    (["smoke_maze"], ["env.impl='warp'", "env.warp_robots=2"],
+     "14 robots in one call exceed env.warp_robots (2)"),
+    (["umaze_fast_grid", "tmaze_fast_grid"], ["env.impl='warp'"],
+     'impl = "warp" steps one maze per env'),
+])
+def test_a_batch_warps_physics_cannot_step_is_one_message(tmp_path, capsys, configs,
+                                                          overrides, fragment):
+  """MuJoCo Warp shares one contact buffer among a call's robots and one model among its
+  mazes: a grid it cannot step stops at the prepare stage, before anything compiles."""
+  args = [a for o in overrides for a in ("--set", o)]
+  code = cli.main(["sweep", *configs, *args, "--out", str(tmp_path)])
+  err = capsys.readouterr().err
+  assert code == 2 and fragment in err and err.count("\n") == 1
+  assert not any(tmp_path.iterdir())

@@ -112,6 +112,12 @@ def test_unknown_maze_and_option():
     make_env("umaze", linear_velocity=0.5)
   with pytest.raises(ValueError, match="ls_iterations"):
     make_env("umaze", ls_iterations=0)
+  with pytest.raises(ValueError, match="reshape JAX's solver"):
+    make_env("umaze", impl="warp", solver_loop="fixed")
+  with pytest.raises(ValueError, match="one maze per env"):
+    make_env(["umaze", "tmaze"], impl="warp")
+  with pytest.raises(ValueError, match=r"5 robots in one call exceed env.warp_robots \(4\)"):
+    make_env("umaze", impl="warp", warp_robots=4).check_batch(5)
 
 
 @pytest.mark.parametrize("name", ROBOT_MAZES)
@@ -501,3 +507,50 @@ def test_contact_timeconst_keeps_the_walls_stiffness_at_a_coarser_timestep():
   np.testing.assert_array_equal(own.geom_solref, np.tile([0.02, 1.0], (own.ngeom, 1)))
   with pytest.raises(ValueError, match="contact_timeconst must be >= 0"):
     scene_mjcf(layout, contact_timeconst=-0.01)
+
+
+@pytest.mark.slow
+def test_warp_physics_matches_the_c_engine_for_every_robot_of_a_batch():
+  """impl = "warp" steps the mazes with MuJoCo Warp's kernels: on the wall-pressing paths its
+  poses stay as close to the C engine's as MJX's JAX physics (test above), and a batch with
+  more contacts at once than Warp's own default buffer holds (48, shared by the robots of a
+  call; with it, robots of this batch part from the C engine by 0.5 m) matches the C
+  engine robot by robot, in the buffer `warp_robots` sizes."""
+  from softdmp_jax.envs.reference import wall_pressing_paths
+
+  kw = dict(image_size=None, obs_keys=("pose",), start_noise_xy=0.0, start_noise_heading=0.0,
+            max_episode_steps=2000)
+  env = make_env("umaze", impl="warp", warp_robots=96, **kw)
+  c_model = mujoco_solver_model()
+
+  def rollout(qpos, actions):
+    state = env.reset(jax.random.key(0))
+    state = state.replace(data=state.data.replace(qpos=qpos))
+    def body(s, a):
+      s = env.step(s, a)
+      return s, (s.data.qpos, s.info["collision"])
+    return jax.lax.scan(body, state, actions)[1]
+  batched = jax.jit(jax.vmap(rollout))
+
+  start = np.asarray(jax.jit(env.reset)(jax.random.key(0)).data.qpos)
+  paths = np.stack(wall_pressing_paths(8))
+  qpos, touched = batched(jnp.tile(jnp.asarray(start), (8, 1)), jnp.asarray(paths))
+  for p, q, t in zip(paths, np.asarray(qpos), np.asarray(touched)):
+    ref, ref_contact = c_rollout(env, start.astype(np.float64), p, c_model)
+    assert ref_contact.sum() > 50
+    np.testing.assert_allclose(q, ref, atol=1e-2)  # seen: 2.6e-3 m
+    assert np.mean(t == ref_contact) > 0.97
+
+  starts = np.asarray(free_poses(env.layout, 96, np.random.default_rng(1)), np.float32)
+  straight = np.full((96, 60), 2)
+  qpos, touched = batched(jnp.asarray(starts), jnp.asarray(straight))
+  assert np.asarray(touched).sum(0).max() > 48
+  compared = 0
+  for s, a, q in zip(starts, straight, np.asarray(qpos)):
+    ref, _ = c_rollout(env, s.astype(np.float64), a, c_model)
+    goal = np.hypot(*(ref[:, :2] - np.asarray(env.layout.goal)).T) < env.options.goal_reach
+    if goal.any():  # the env resets a robot at its goal; the C rollout goes on
+      continue
+    np.testing.assert_allclose(q, ref, atol=1e-2)  # seen: 8e-4 m
+    compared += 1
+  assert compared > 80

@@ -119,6 +119,7 @@ def config_setup(specs: list, layouts: list, steps: int, conv: str | None = None
 def measure(setup: Setup) -> tuple[dict, Prepared]:
   env, cfg, hp, keys = setup.env, setup.cfg, setup.hp, setup.keys
   agents, steps = len(keys), cfg.chunk_steps
+  env.check_batch(agents * cfg.robots)
   trainer = make_train(env, cfg, separate_buffers=needs_separate_buffers(hp.learner))
   check_fits(jax.eval_shape(trainer.init, keys, hp), 1, f"{agents} agents x {cfg.robots} robots",
              "--agents or the buffer size (--set learning.buffer_size=...)")

@@ -30,6 +30,7 @@ def _tree_bytes(tree) -> int:
 def measure(env, batch: int, steps: int, seed: int = 0, profile_dir=None) -> dict:
   """Env-steps/s of `batch` robots for `steps` control steps under random actions.
   profile_dir: also trace one more run there and add its slowest kernels ("profile")."""
+  env.check_batch(batch)
   reset = jax.jit(jax.vmap(env.reset))
 
   def run(state, key):

@@ -158,6 +158,7 @@ def build_grid(specs: list[Spec], layouts: list, log=print) -> Grid:
         f"{len(labels[-1])} agents")
   if len(specs) > 1:
     log(f"  the {len(specs)} mazes run as one batch of {offset} agents")
+  env.check_batch(offset * specs[0].learner.robots)
   return Grid(specs, env, stack_hparams(hps), jnp.concatenate(keys), np.concatenate(labels),
               parts)
 

@@ -78,6 +78,10 @@ class Env:
   def step(self, state: State, action) -> State:
     raise NotImplementedError
 
+  def check_batch(self, robots: int) -> None:
+    """Raise ValueError if this env cannot step `robots` robots in one vmapped call (an env
+    whose state is shared by the robots of a call sizes it up front); any batch by default."""
+
 
 class EnvContractError(TypeError):
   """An env the learner cannot train on; the message names the missing part."""

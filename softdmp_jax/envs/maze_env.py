@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import importlib.util
 import io
 import os
 
@@ -23,7 +24,7 @@ import mujoco
 import numpy as np
 
 # MJX probes for its optional Warp backend at import and prints "Failed to import warp" when
-# it is absent (we use the JAX backend): a newcomer reads that as a broken install.
+# it is absent (the default backend is JAX's): a newcomer reads that as a broken install.
 with contextlib.redirect_stdout(io.StringIO()) as _probe:
   from mujoco import mjx
 for _line in _probe.getvalue().splitlines():
@@ -68,6 +69,13 @@ class MazeOptions:
   tolerance: float = option(1e-6, "the physics solver's tolerance", positive)
   solver: str = option("newton", "the physics constraint solver: newton or cg (MuJoCo's "
                        "Newton and conjugate-gradient solvers)", one_of("newton", "cg"))
+  impl: str = option("jax", "MJX's physics implementation: jax (MJX in JAX) or warp (MuJoCo "
+                     "Warp's kernels through MJX: one maze per env, needs the warp extra, "
+                     "`pip install -e '.[warp]'`; solver_loop, newton_unroll, ls_unroll and "
+                     "cholesky shape JAX's solver only)", one_of("jax", "warp"))
+  warp_robots: int = option(32768, "impl = warp: the most robots stepped in one call; MuJoCo "
+                            "Warp's contact buffer, which they share, holds one contact per "
+                            "wall for each", positive_int)
   solver_loop: str = option("while", "the solver's iteration loop: while (stop when every "
                             "robot of the batch converged) or fixed (always `iterations` "
                             "masked trips, no host round trip; envs.solver_patches)",
@@ -118,6 +126,12 @@ class MazeOptions:
     require(self.newton_unroll == 1 or self.solver_loop == "fixed",
             ("newton_unroll", "solver_loop"), f"newton_unroll ({self.newton_unroll}) unrolls "
             "the fixed-trip loop: it needs solver_loop = \"fixed\"")
+    require(self.impl == "jax" or (self.solver_loop, self.newton_unroll, self.ls_unroll)
+            == ("while", 1, 0), ("impl", "solver_loop", "newton_unroll", "ls_unroll"),
+            "solver_loop, newton_unroll and ls_unroll reshape JAX's solver: with impl = "
+            "\"warp\" keep them at \"while\", 1 and 0")
+    require(self.impl == "jax" or importlib.util.find_spec("warp") is not None, "impl",
+            "impl = \"warp\" needs the warp-lang package: pip install -e '.[warp]'")
     require(self.lidar_min < self.lidar_max, ("lidar_min", "lidar_max"),
             f"lidar_min ({self.lidar_min}) must be below lidar_max ({self.lidar_max})")
     require(self.image_size is None or (len(self.image_size) == 2
@@ -129,6 +143,43 @@ class MazeOptions:
   @property
   def substeps(self) -> int:
     return int(round(self.control_period / self.timestep))
+
+
+def warp_problem(options: MazeOptions, mazes: int, robots: int) -> str | None:
+  """Why MuJoCo Warp's physics (options.impl = "warp") cannot step `robots` robots in
+  `mazes` mazes in one call, or None (also for JAX's physics, which steps any batch)."""
+  if options.impl != "warp":
+    return None
+  if mazes > 1:
+    return ("impl = \"warp\" steps one maze per env: MuJoCo Warp's model is shared by every "
+            "robot of a call, so the mazes cannot differ inside one")
+  if robots > options.warp_robots:
+    return (f"{robots} robots in one call exceed env.warp_robots ({options.warp_robots}), for "
+            "which MuJoCo Warp's shared contact buffer is sized: raise it")
+  return None
+
+
+def _warp_model_and_data(mj_model, device, robots: int):
+  """MuJoCo Warp's model and a zero state template for `mj_model` on `device`, for at most
+  `robots` robots stepped in one call.
+
+  The line-search and iteration caps are settings here (`ls_iterations`, `iterations`), so
+  their overflow warnings, printed from the kernels on every capped solve, are switched off;
+  the capacity warnings stay on. Warp's state keeps the contacts of every robot of a call in
+  one buffer (`naconmax`, not batched by `vmap`), so it is sized for one contact per wall
+  and robot (the chassis is the only body that collides, a sphere meeting a box at one
+  point); its constraint rows are per robot (`njmax`, four per contact of a pyramidal cone)."""
+  import warp
+  from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
+  warp.config.quiet = True  # else every kernel module's load is a line of the run's output
+  model = mjx.put_model(mj_model, device=device, impl="warp")
+  opt = model.opt._impl
+  quiet = int(opt.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)
+  model = model.replace(opt=model.opt.replace(_impl=opt.replace(warn_overflow=quiet)))
+  walls = int(np.sum(mj_model.geom_contype != 0)) - 1
+  data = mjx.make_data(mj_model, device=device, impl="warp", naconmax=walls * robots,
+                       njmax=4 * walls)
+  return model, data
 
 
 @flax.struct.dataclass
@@ -187,8 +238,16 @@ class MazeEnv(Env):
         for l in layouts)
     self.mj_model = self.mj_models[0]
     # this process's device: in a multi-process run jax.devices()[0] may be another's
-    put = lambda m: mjx.put_model(m, device=jax.local_devices()[0])
-    self.mjx_model = put(self.mj_model)
+    device = jax.local_devices()[0]
+    put = lambda m: mjx.put_model(m, device=device)
+    if options.impl == "warp":
+      problem = warp_problem(options, len(layouts), 1)
+      if problem:
+        raise ValueError(problem)
+      self.mjx_model, self._warp_data = _warp_model_and_data(self.mj_model, device,
+                                                             options.warp_robots)
+    else:
+      self.mjx_model = put(self.mj_model)
     # the leaves in which the mazes' models differ, stacked (none for one maze)
     self._geometry = _stacked_differences(
         [self.mjx_model, *(put(m) for m in self.mj_models[1:])])
@@ -214,6 +273,11 @@ class MazeEnv(Env):
     if options.image_size is not None:
       h, w = options.image_size
       self._camera_rays = jnp.asarray(sensors.camera_rays(h, w, options.hfov))
+
+  def check_batch(self, robots: int) -> None:
+    problem = warp_problem(self.options, 1, robots)
+    if problem:
+      raise ValueError(problem)
 
   @property
   def num_mazes(self) -> int:
@@ -308,7 +372,7 @@ class MazeEnv(Env):
     trips = o.iterations if o.solver_loop == "fixed" else None
     chol = o.cholesky == "unrolled"
     solver_loop = (patched_solver(trips, unroll, chol, o.newton_unroll)
-                   if trips is not None or unroll > 1 or chol
+                   if o.impl == "jax" and (trips is not None or unroll > 1 or chol)
                    else contextlib.nullcontext())
 
     def substep(d, _):
@@ -341,7 +405,8 @@ class MazeEnv(Env):
     # Only the state (qpos, zero velocity and warm start) is set: the first mjx.step
     # recomputes every derived quantity from it, as after the auto-reset in `step`, and
     # the observations read qpos alone. A forward here would only add tracing and compile.
-    data = mjx.make_data(geo.model).replace(qpos=self._start_qpos(geo, k_start))
+    data = (self._warp_data if self.options.impl == "warp" else mjx.make_data(geo.model))
+    data = data.replace(qpos=self._start_qpos(geo, k_start))
     obs = self.observe(geo, data, k_obs)
     false = jnp.asarray(False)
     info = {"collision": false, "key": k_next, "episode_metrics": zero_metrics(),

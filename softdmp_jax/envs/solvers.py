@@ -37,11 +37,14 @@ SOLVERS = {
     # fewer Newton trips of the fixed loop: its cost is per trip, converged or not
     "fixed_unroll_it4": dict(solver_loop="fixed", ls_unroll=20, iterations=4),
     "fixed_unroll_it2": dict(solver_loop="fixed", ls_unroll=20, iterations=2),
+    # the default's settings stepped by MuJoCo Warp's kernels (impl = "warp", the warp extra),
+    # over a config's own with JAX's loop patches undone
+    "warp": dict(impl="warp", solver_loop="while", ls_unroll=0, newton_unroll=1),
 }
 
 # The MazeOptions fields that make up a run's physics, which the presets set and the
 # benchmarks record beside each timing.
-PHYSICS_KEYS = ("solver", "solver_loop", "newton_unroll", "iterations", "ls_iterations",
+PHYSICS_KEYS = ("impl", "solver", "solver_loop", "newton_unroll", "iterations", "ls_iterations",
                 "ls_unroll", "substep_unroll", "cholesky", "tolerance", "max_contacts",
                 "contact_timeconst", "timestep")
 assert all(set(p) <= set(PHYSICS_KEYS) for p in SOLVERS.values())

@@ -16,6 +16,7 @@ import dataclasses
 import importlib.util
 import io
 import os
+import sys
 
 import flax.struct
 import jax
@@ -30,6 +31,8 @@ with contextlib.redirect_stdout(io.StringIO()) as _probe:
 for _line in _probe.getvalue().splitlines():
   if not _line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:")):
     print(_line)
+if "warp" in sys.modules:  # imported by MJX: its log keeps to warnings, not a line per kernel
+  sys.modules["warp"].config.log_level = sys.modules["warp"].LOG_WARNING
 
 from softdmp_jax.envs import sensors
 from softdmp_jax.envs.base import Env, State, zero_metrics
@@ -169,9 +172,7 @@ def _warp_model_and_data(mj_model, device, robots: int):
   one buffer (`naconmax`, not batched by `vmap`), so it is sized for one contact per wall
   and robot (the chassis is the only body that collides, a sphere meeting a box at one
   point); its constraint rows are per robot (`njmax`, four per contact of a pyramidal cone)."""
-  import warp
   from mujoco.mjx.third_party.mujoco_warp._src.types import OverflowType
-  warp.config.quiet = True  # else every kernel module's load is a line of the run's output
   model = mjx.put_model(mj_model, device=device, impl="warp")
   opt = model.opt._impl
   quiet = int(opt.warn_overflow) & ~int(OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS)

@@ -965,8 +965,8 @@ def test_the_report_animates_the_best_and_the_best_softdmp_median_seed():
     (["umaze_fast_grid", "tmaze_fast_grid"], ["env.impl='warp'"],
      'impl = "warp" steps one maze per env'),
 ])
-def test_a_batch_warps_physics_cannot_step_is_one_message(tmp_path, capsys, configs,
-                                                          overrides, fragment):
+def test_a_batch_warp_cannot_step_is_one_message(tmp_path, capsys, configs, overrides,
+                                                   fragment):
   """MuJoCo Warp shares one contact buffer among a call's robots and one model among its
   mazes: a grid it cannot step stops at the prepare stage, before anything compiles."""
   args = [a for o in overrides for a in ("--set", o)]

@@ -514,7 +514,7 @@ def test_warp_physics_matches_the_c_engine_for_every_robot_of_a_batch():
   """impl = "warp" steps the mazes with MuJoCo Warp's kernels: on the wall-pressing paths its
   poses stay as close to the C engine's as MJX's JAX physics (test above), and a batch with
   more contacts at once than Warp's own default buffer holds (48, shared by the robots of a
-  call; with it, robots of this batch part from the C engine by 0.5 m) matches the C
+  call; with it, robots of this batch part from the C engine by up to 0.5 m) matches the C
   engine robot by robot, in the buffer `warp_robots` sizes."""
   from softdmp_jax.envs.reference import wall_pressing_paths
 

@@ -1,6 +1,6 @@
 """The docs' relative links and images name files that exist, so a renamed or pruned results
-folder cannot leave the report pointing at nothing, and the report's mechanism table is that of
-the folders it reads."""
+folder cannot leave the report pointing at nothing, the report's mechanism table is that of
+the folders it reads, and docs/results/ holds the folders its README lists and no others."""
 import pathlib
 import re
 
@@ -47,3 +47,42 @@ def test_the_reports_mechanism_table_is_the_folders():
       assert window == "last quarter"
       assert got[column:column + 4] == [plus, f"{free}, {contact}", walls, routed or "-"], \
           (folder, got[0])
+
+
+MAZE_NAMES = ("three_room", "umaze", "tmaze")
+
+
+def _listed_folders(readme: str) -> set[str]:
+  """The folder names of docs/results/README.md's table: `a/b` names folder a (and a bare
+  name after it one of a's subfolders), and `tmaze_…` is spelled out from its row's first
+  name."""
+  names = set()
+  for line in readme.splitlines():
+    if not line.startswith("| `"):
+      continue
+    tokens = re.findall(r"`([^`]+)`", line.split(" | ")[0])
+    first, nested = None, False
+    for token in tokens:
+      if "/" in token:
+        names.add(token.split("/")[0])
+        nested = True
+      elif token.endswith("_…") and token[:-2] in MAZE_NAMES:
+        other = next(m for m in MAZE_NAMES if first.startswith(m + "_"))
+        names.add(token[:-2] + first[len(other):])
+      elif not nested:
+        names.add(token)
+      first = first or token
+  return names
+
+
+def test_results_holds_only_the_listed_folders_and_stays_small():
+  """docs/results/ is what the report reads: every folder in it is listed in its README and
+  every listed folder exists, and the whole stays under 60 MB so that a clone stays quick."""
+  results = ROOT / "docs" / "results"
+  present = {p.name for p in results.iterdir() if p.is_dir()}
+  listed = _listed_folders((results / "README.md").read_text())
+  assert len(present) > 5
+  assert present - listed == set(), "folders the README does not list"
+  assert listed - present == set(), "listed folders that are not there"
+  size = sum(p.stat().st_size for p in results.rglob("*") if p.is_file())
+  assert size < 60e6, f"docs/results/ holds {size / 1e6:.1f} MB"

@@ -100,7 +100,7 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
       "edge_reward": Key("float", chn["edge_reward"], None,
                          "chain: reward of any step from an edge state"),
   }
-  sql = _defaults(HParams.sql)
+  sql, maxpain = _defaults(HParams.sql), _defaults(HParams.maxpain)
   deep = _defaults(hparams_for)
   h, w = MazeOptions().image_size
   env = {"maze": Key("str", _defaults(make_env)["maze"], None,
@@ -137,6 +137,17 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
               "gamma": Key("float", sql["gamma"], gamma),
               "tol": Key("float", qvi["tol"], positive, "sup-norm tolerance"),
               "max_iters": Key("int", qvi["max_iters"], positive),
+              # the MaxPain modules' fixed points and what their behaviour policy does
+              "eta_plus": Key("etas", None, lambda x: None if x >= 0 else "must be >= 0",
+                              "MaxPain: Q+'s etas, paired with eta_minus (behaviour.csv)"),
+              "eta_minus": Key("etas", None, lambda x: None if x <= 0 else "must be <= 0",
+                               "MaxPain: Q-'s etas, one per eta_plus"),
+              "gamma_minus": Key("float", maxpain["gamma_minus"], gamma,
+                                 "MaxPain: Q-'s discount (Q+ and SQL take gamma)"),
+              "horizon": Key("int", 300, positive,
+                             "behaviour.csv: steps each policy is followed from the start"),
+              "epsilon": Key("float", 0.0, prob,
+                             "behaviour.csv: probability of a uniform action at each step"),
           },
       },
       "tabular_learning": {
@@ -379,6 +390,9 @@ def validate(raw: dict, where: str = "config") -> dict:
     out["experiment"]["name"] = pathlib.Path(where).stem
   if kind == "qvi" and out["qvi"]["eta"] is None:
     raise ConfigError(f"{where}: qvi.eta is required (a list of entropy parameters)")
+  if kind == "qvi" and (len(out["qvi"]["eta_plus"] or ()) != len(out["qvi"]["eta_minus"] or ())):
+    raise ConfigError(f"{where}: qvi.eta_plus and qvi.eta_minus are pairs: give both, of one "
+                      f"length (got {out['qvi']['eta_plus']} and {out['qvi']['eta_minus']})")
   if kind == "maze_learning":
     env = out["env"]
     if (env["image_height"] == 0) != (env["image_width"] == 0):
@@ -404,7 +418,9 @@ def build_spec(cfg: dict, where: str = "config") -> Spec:
   if kind == "qvi":
     q = cfg["qvi"]
     return Spec(**common, mdp=MDPSpec(**cfg["mdp"]),
-                qvi=QVISpec(tuple(q["eta"]), q["gamma"], q["tol"], q["max_iters"]))
+                qvi=QVISpec(tuple(q["eta"]), q["gamma"], q["tol"], q["max_iters"],
+                            tuple(zip(q["eta_plus"] or (), q["eta_minus"] or ())),
+                            q["gamma_minus"], q["horizon"], q["epsilon"]))
   learning = cfg["learning"]
   runs = tuple(Run(**r) for r in cfg["run"])
   seeds = Seeds(learning["seeds"], learning["seed"], learning["first_seed"])

@@ -113,12 +113,18 @@ class MDPSpec:
 
 @dataclasses.dataclass(frozen=True)
 class QVISpec:
-  """A QVI sweep's [qvi]: the etas to solve for and the iteration's settings."""
+  """A QVI sweep's [qvi]: the etas to solve for and the iteration's settings; the MaxPain
+  (eta+, eta-) pairs whose module fixed points it also solves, Q-'s discount, and the horizon
+  and exploration with which it follows each behaviour policy from the start."""
 
   eta: tuple[float, ...]
   gamma: float
   tol: float
   max_iters: int
+  maxpain: tuple[tuple[float, float], ...]
+  gamma_minus: float
+  horizon: int
+  epsilon: float
 
 
 @dataclasses.dataclass(frozen=True)

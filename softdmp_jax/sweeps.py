@@ -38,7 +38,7 @@ from softdmp_jax.results import ResultsFolder
 from softdmp_jax.spec import DEEP_KINDS, MDPSpec, Spec, completed
 from softdmp_jax.tabular.learning import TabularHParams, make_train
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze, layout_grid_maze
-from softdmp_jax.tabular.qvi import greedy_steps_to_goal, q_value_iteration
+from softdmp_jax.tabular.qvi import behaviour_outcomes, greedy_steps_to_goal, q_value_iteration
 
 
 def build_mdp(mdp: MDPSpec) -> TabularMDP:
@@ -223,7 +223,20 @@ def _run_qvi(spec: Spec, mdp, out_dir, progress, log):
   rows, figures = report.qvi_report(spec, mdp, out_dir, etas, res, steps)
   if not all(r["converged"] for r in rows):
     log("  warning: some etas hit max_iters before tol; see summary.csv")
-  log(f"  wrote {out_dir}/ (summary.csv, arrays.npz, {', '.join(figures)})")
+  written = ["summary.csv", "arrays.npz", *figures]
+  if c.maxpain:
+    eta_sql = etas[etas >= 0]  # SQL acts from exp(|eta| Q): a negative eta is no policy of its
+    eta_plus, eta_minus = np.asarray(c.maxpain, np.float32).T
+    outcomes = jax.device_get(jax.jit(lambda: behaviour_outcomes(
+        mdp, eta_sql, eta_plus, eta_minus, c.gamma, c.gamma_minus, c.horizon, c.epsilon,
+        c.tol, c.max_iters))())
+    rows = report.qvi_behaviour_report(out_dir, eta_sql, c.maxpain, outcomes)
+    log(f"  behaviour policies over {c.horizon} steps from the start (epsilon {c.epsilon}): "
+        f"{len(rows)} rows in behaviour.csv")
+    if not all(r["converged"] for r in rows):
+      log("  warning: some fixed points hit max_iters before tol; see behaviour.csv")
+    written.insert(2, "behaviour.csv")
+  log(f"  wrote {out_dir}/ ({', '.join(written)})")
   return {"figures": figures}
 
 

@@ -20,6 +20,9 @@ from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config, load_spec, s
     ("solver.tol=1e-3", "unknown section 'solver'"),
     ("mdp.kind='torus'", "mdp.kind: must be one of ['grid', 'chain', 'layout']"),
     ("qvi.max_iters=1.5", "qvi.max_iters: expected an integer"),
+    ("qvi.eta_plus=[10.0]", "qvi.eta_plus and qvi.eta_minus are pairs"),
+    ("qvi.eta_minus=[1.0]", "qvi.eta_minus: must be <= 0"),
+    ("qvi.horizon=0", "qvi.horizon: must be"),
 ])
 def test_bad_values_give_one_message_naming_the_key(override, fragment):
   with pytest.raises(ConfigError) as err:
@@ -211,6 +214,14 @@ def test_layout_qvi_sweep_reaches_the_goal_by_the_shortest_path(tmp_path):
   row, = csv.DictReader(open(tmp_path / "maze_layouts_qvi" / "summary.csv"))
   shortest = _bfs_steps(np.asarray(m.next_state), np.asarray(m.absorbing), m.start)
   assert int(row["greedy_steps_to_goal"]) == shortest > 0
+  # behaviour.csv follows each policy from the start: greedy on Q*_max, the shortest path
+  behaviour = {(r["method"], r["eta"], r["reading"]): r
+               for r in csv.DictReader(open(tmp_path / "maze_layouts_qvi" / "behaviour.csv"))}
+  greedy = behaviour["sql", "+inf", "greedy"]
+  assert float(greedy["reach"]) == pytest.approx(1.0, abs=1e-5)
+  assert float(greedy["steps"]) == pytest.approx(shortest) and float(greedy["bumps"]) == 0
+  assert len(behaviour) == 2 + 2 * 6 and greedy["from_plus"] == ""
+  assert 0 < float(behaviour["maxpain", "(+inf, -inf)", "greedy"]["from_plus"]) < 1
 
 
 def test_learning_sweep_small(tmp_path):

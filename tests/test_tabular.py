@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from softdmp_jax.tabular import mdp as mdps
-from softdmp_jax.tabular.qvi import greedy_steps_to_goal, q_value_iteration
-from softdmp_jax.tabular.reference import q_value_iteration_np
+from softdmp_jax.tabular.qvi import (greedy_steps_to_goal, maxpain_behaviour, maxpain_qvi,
+                                     policy_outcomes, q_value_iteration)
+from softdmp_jax.tabular.reference import (absorption_np, maxpain_behaviour_np,
+                                           q_value_iteration_np)
 
 INF = float("inf")
 FIG5_ETAS = (-INF, -1000, -100, -10, -1, -0.1, -0.01, 0, 0.01, 0.1, 1, 10, 100, 1000, INF)
@@ -208,3 +210,42 @@ def test_greedy_steps_needs_a_deterministic_mdp(chain):
   stochastic = chain.replace(next_state=None)
   with pytest.raises(ValueError, match="deterministic"):
     greedy_steps_to_goal(stochastic, jnp.zeros((21, 3)), 10)
+
+
+def test_policy_outcomes_match_the_absorbing_chains_fundamental_matrix():
+  """The pushed-forward state distribution gives the closed form's expected steps and bumps
+  of the uniform walk on the grid world, and epsilon 1 turns any policy into that walk."""
+  m = mdps.grid_maze(goal_reward=1.0)
+  uniform = jnp.full((m.num_states, m.num_actions), 1.0 / m.num_actions)
+  steps, bumps = absorption_np(m.transitions, m.rewards, m.absorbing, m.start, np.asarray(uniform))
+  fixed = jax.nn.one_hot(jnp.zeros(m.num_states, jnp.int32), m.num_actions)
+  run = jax.jit(jax.vmap(lambda pi, eps: policy_outcomes(m, pi, 40_000, eps)))
+  out = run(jnp.stack([uniform, fixed]), jnp.array([0.0, 1.0]))
+  for i in range(2):
+    assert float(out["reach"][i]) == pytest.approx(1.0, abs=1e-4)
+    assert float(out["steps"][i]) == pytest.approx(steps, rel=1e-3)
+    assert float(out["bumps"][i]) == pytest.approx(bumps, rel=1e-3)
+    assert float(out["visits"][i].sum()) == pytest.approx(float(out["steps"][i]), rel=1e-6)
+  assert steps > 100 and bumps > 10  # a long, wall-bumping walk: the check has teeth
+
+
+def test_maxpain_fixed_points_and_behaviour_match_a_float64_reference():
+  """maxpain_qvi's modules and the mixture over them equal float64 NumPy, and so do the
+  expected steps and bumps of that soft behaviour policy from the start."""
+  m = mdps.grid_maze(bump_reward=-0.2, goal_reward=1.0)  # where each sub-policy acts in part
+  eta_p, eta_m, g_p, g_m = 10.0, -10.0, 0.99, 0.9
+  plus, minus = maxpain_qvi(m, eta_p, eta_m, g_p, g_m)
+  r_plus, r_minus = np.maximum(m.rewards, 0), np.minimum(m.rewards, 0)
+  q_p, _, _ = q_value_iteration_np(m.transitions, r_plus, m.absorbing, eta_p, g_p)
+  q_m, _, _ = q_value_iteration_np(m.transitions, r_minus, m.absorbing, eta_m, g_m)
+  np.testing.assert_allclose(plus.q, q_p, atol=1e-4)
+  np.testing.assert_allclose(minus.q, q_m, atol=1e-4)
+  pi, w = maxpain_behaviour(plus.q, minus.q, eta_p, eta_m)
+  pi_np, w_np = maxpain_behaviour_np(q_p, q_m, eta_p, eta_m)
+  assert 10 < w_np.sum() < m.num_states - 10  # both sub-policies act in many states
+  np.testing.assert_array_equal(np.asarray(w), w_np)
+  np.testing.assert_allclose(pi, pi_np, atol=1e-4)
+  out = policy_outcomes(m, pi, 20_000)
+  steps, bumps = absorption_np(m.transitions, m.rewards, m.absorbing, m.start, pi_np)
+  assert float(out["steps"]) == pytest.approx(steps, rel=1e-3)
+  assert float(out["bumps"]) == pytest.approx(bumps, rel=1e-3, abs=1e-5)

@@ -182,3 +182,25 @@ def qvi_report(spec: Spec, mdp, out_dir, etas: np.ndarray, res, greedy_steps=Non
     results.save_figure(out_dir / fname, fig)
     plots.plt.close(fig)
   return rows, [f for f, _ in figures]
+
+
+def qvi_behaviour_report(out_dir, eta_sql, pairs, outcomes) -> list[dict]:
+  """behaviour.csv of a QVI sweep with MaxPain pairs: per method, eta and reading, what its
+  behaviour policy at the exact fixed points does from the start (tabular.qvi.
+  behaviour_outcomes): the probability of the goal within the horizon, the expected steps and
+  bumps, and for MaxPain the share of steps acting from pi+. Returns the rows."""
+  readings = ("soft", "greedy")
+  rows = []
+  for method, etas in (("sql", [plots.eta_label(float(e)) for e in eta_sql]),
+                       ("maxpain", [f"({plots.eta_label(p)}, {plots.eta_label(m)})"
+                                    for p, m in pairs])):
+    o = outcomes[method]
+    for i, eta in enumerate(etas):
+      for j, reading in enumerate(readings):
+        rows.append({"method": method, "eta": eta, "reading": reading,
+                     "reach": float(o["reach"][i, j]), "steps": float(o["steps"][i, j]),
+                     "bumps": float(o["bumps"][i, j]),
+                     "from_plus": float(o["from_plus"][i, j]) if "from_plus" in o else "",
+                     "converged": bool(o["converged"][i])})
+  results.save_csv(out_dir / "behaviour.csv", rows)
+  return rows

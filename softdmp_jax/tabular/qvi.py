@@ -8,7 +8,8 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from softdmp_jax.operators import mellowmax
+from softdmp_jax.operators import mellowmax, split_reward
+from softdmp_jax.policies import BEHAVIOURS, HParams, acting_etas, acts_from_plus, behaviour_probs
 from softdmp_jax.tabular.mdp import TabularMDP
 
 
@@ -204,3 +205,130 @@ def greedy_steps_to_goal(mdp: TabularMDP, q: jax.Array, max_steps: int) -> jax.A
   (s, steps), _ = jax.lax.scan(step, (jnp.asarray(mdp.start, jnp.int32), jnp.int32(0)), None,
                                length=max_steps)
   return jnp.where(mdp.absorbing[s], steps, -1).astype(jnp.int32)
+
+
+def maxpain_qvi(mdp: TabularMDP, eta_plus, eta_minus, gamma_plus, gamma_minus,
+                tol: float = 1e-6, max_iters: int = 10_000) -> tuple[QVIResult, QVIResult]:
+  """The MaxPain modules' exact fixed points: Q+* of r+ = max(R, 0) backed up with MM_eta+,
+  Q-* of r- = min(R, 0) backed up with MM_eta- ([softDMP] Section IV.A, Eqs. (2)-(4) per
+  module). The reward is split per transition, as the learners split each sampled reward.
+
+  Args:
+    mdp: the MDP.
+    eta_plus, eta_minus: Q+'s eta in [0, +inf] and Q-'s in [-inf, 0], any shapes that
+      broadcast with the discounts.
+    gamma_plus, gamma_minus: the modules' discounts in [0, 1).
+    tol, max_iters: as `q_value_iteration`.
+
+  Returns:
+    (plus, minus): the two modules' QVIResults.
+  """
+  r_plus, r_minus = split_reward(mdp.rewards)
+  plus = q_value_iteration(mdp.replace(rewards=r_plus), eta_plus, gamma_plus, tol, max_iters)
+  minus = q_value_iteration(mdp.replace(rewards=r_minus), eta_minus, gamma_minus, tol,
+                            max_iters)
+  return plus, minus
+
+
+def maxpain_behaviour(q_plus: jax.Array, q_minus: jax.Array, eta_plus, eta_minus,
+                      eta_act=None) -> tuple[jax.Array, jax.Array]:
+  """The MaxPain behaviour policy w pi+ + (1 - w) ¬pi- in every state, with w = 1[V+ >= |V-|]
+  compared at the backup's etas ([softDMP] Section IV.B): the deep and tabular agents'
+  `policies.behaviour_probs`, applied to a table of action values.
+
+  Args:
+    q_plus, q_minus: [S, A] action values of Q+ and Q-.
+    eta_plus, eta_minus: the backup's etas (scalars).
+    eta_act: [2] the etas the sub-policies act with (`policies.acting_etas`; default the
+      backup's: the `soft` reading).
+
+  Returns:
+    (pi, w): pi [S, A] the behaviour policy, w [S] 1 where it acts from pi+.
+  """
+  chex.assert_equal_shape([q_plus, q_minus])
+  hp = HParams.maxpain(eta_plus, eta_minus)
+  q_s = jnp.stack([q_plus.T, q_minus.T])  # [modules, A, S]: states as the agents' axis
+  pi = behaviour_probs("softdmp_one", q_s, hp, eta_act=eta_act)
+  return pi.T, acts_from_plus(q_s, hp)
+
+
+def policy_outcomes(mdp: TabularMDP, pi: jax.Array, horizon: int, epsilon=0.0) -> dict:
+  """What a stochastic policy does from `mdp.start` over `horizon` steps, exactly: the state
+  distribution d_t+1 = d_t P_pi pushed forward, with absorbing states keeping their mass.
+
+  Args:
+    mdp: the MDP.
+    pi: [S, A] the policy (rows sum to 1).
+    horizon: steps (static), an episode's cap.
+    epsilon: acts uniformly with this probability (epsilon-greedy exploration over pi).
+
+  Returns:
+    dict of scalars: `reach`, the probability of an absorbing state within the horizon;
+    `steps`, the expected steps taken (absorption or the horizon ends them); `bumps`, the
+    expected steps whose reward is negative (a wall's); `visits` [S], the expected visits to
+    each non-absorbing state (so `visits @ w / steps` is the share of steps acting from pi+).
+  """
+  chex.assert_shape(pi, (mdp.num_states, mdp.num_actions))
+  pi = (1.0 - epsilon) * pi + epsilon / mdp.num_actions
+  p_pi = jnp.einsum("sa,sat->st", pi, mdp.transitions)
+  bump = jnp.einsum("sa,sat->s", pi, mdp.transitions * (mdp.rewards < 0))
+  absorbing = mdp.absorbing
+
+  def step(carry, _):
+    d, visits = carry
+    live = jnp.where(absorbing, 0.0, d)
+    return (live @ p_pi + jnp.where(absorbing, d, 0.0), visits + live), live @ bump
+
+  d0 = jax.nn.one_hot(mdp.start, mdp.num_states, dtype=pi.dtype)
+  (d, visits), bumps = jax.lax.scan(step, (d0, jnp.zeros_like(d0)), None, length=horizon)
+  return {"reach": jnp.where(absorbing, d, 0.0).sum(), "steps": visits.sum(),
+          "bumps": bumps.sum(), "visits": visits}
+
+
+def behaviour_outcomes(mdp: TabularMDP, eta_sql, eta_plus, eta_minus, gamma, gamma_minus,
+                       horizon: int, epsilon=0.0, tol: float = 1e-6,
+                       max_iters: int = 10_000) -> dict:
+  """`policy_outcomes` of the behaviour policies at the exact fixed points, under the `soft`
+  and `greedy` readings (`policies.BEHAVIOURS`): SQL's at each eta (Q* of R, discount gamma)
+  and MaxPain's at each (eta+, eta-) pair (`maxpain_qvi`, discounts gamma and gamma_minus).
+  What a learner that reached the fixed point would do, with no learning in the way.
+
+  Args:
+    mdp: the MDP.
+    eta_sql: [E] SQL's etas (>= 0).
+    eta_plus, eta_minus: [P] the MaxPain pairs.
+    gamma, gamma_minus: SQL's and Q+'s discount, and Q-'s.
+    horizon, epsilon: as `policy_outcomes`.
+    tol, max_iters: as `q_value_iteration`.
+
+  Returns:
+    {"sql": ..., "maxpain": ...}, each a dict of arrays [E or P, 2] (the readings soft,
+    greedy): reach, steps, bumps, from_plus (MaxPain only: the share of steps acting from
+    pi+), and converged [E or P] (every fixed point within tol).
+  """
+  readings = jnp.asarray([BEHAVIOURS.index("soft"), BEHAVIOURS.index("greedy")])
+  tau = 1.0  # read by the boltzmann reading only
+
+  def sql(q, eta, reading):
+    hp = HParams.sql(eta)
+    pi = behaviour_probs("sql", q.T[None], hp, acting_etas(reading, hp.eta, tau))
+    return policy_outcomes(mdp, pi.T, horizon, epsilon)
+
+  def maxpain(q_plus, q_minus, eta_p, eta_m, reading):
+    pi, w = maxpain_behaviour(q_plus, q_minus, eta_p, eta_m,
+                              acting_etas(reading, jnp.stack([eta_p, eta_m]), tau))
+    out = policy_outcomes(mdp, pi, horizon, epsilon)
+    out["from_plus"] = out["visits"] @ w / out["steps"]
+    return out
+
+  eta_sql, eta_plus, eta_minus = (jnp.asarray(x, jnp.float32)
+                                  for x in (eta_sql, eta_plus, eta_minus))
+  res = q_value_iteration(mdp, eta_sql, gamma, tol, max_iters)
+  plus, minus = maxpain_qvi(mdp, eta_plus, eta_minus, gamma, gamma_minus, tol, max_iters)
+  over = lambda f, n: jax.vmap(jax.vmap(f, (None,) * n + (0,)), (0,) * n + (None,))
+  out_sql = over(sql, 2)(res.q, eta_sql, readings)
+  out_mp = over(maxpain, 4)(plus.q, minus.q, eta_plus, eta_minus, readings)
+  drop = lambda d: {k: v for k, v in d.items() if k != "visits"}
+  return {"sql": {**drop(out_sql), "converged": res.residual <= tol},
+          "maxpain": {**drop(out_mp),
+                      "converged": (plus.residual <= tol) & (minus.residual <= tol)}}

@@ -47,6 +47,28 @@ def _policy_np(q, eta):
   return p / p.sum()
 
 
+def maxpain_behaviour_np(q_plus, q_minus, eta_plus: float, eta_minus: float):
+  """float64 w pi+ + (1 - w) ¬pi- per state: pi+ ∝ exp(eta+ Q+), ¬pi- ∝ exp(-eta- Q-),
+  w = 1[MM_eta+ Q+ >= |MM_eta- Q-|]. Returns (pi [S, A], w [S])."""
+  w = (mellowmax_np(q_plus, eta_plus) >= np.abs(mellowmax_np(q_minus, eta_minus))).astype(float)
+  pi = np.array([wi * _policy_np(qp, eta_plus) + (1 - wi) * _policy_np(qm, -eta_minus)
+                 for wi, qp, qm in zip(w, np.asarray(q_plus, np.float64),
+                                       np.asarray(q_minus, np.float64))])
+  return pi, w
+
+
+def absorption_np(transitions, rewards, absorbing, start, pi):
+  """Expected steps to absorption from `start` and the expected negative-reward steps on the
+  way, by the absorbing chain's fundamental matrix N = (I - P_TT)^-1 over the transient
+  states T (the policy must reach an absorbing state with probability 1)."""
+  p = np.einsum("sa,sat->st", pi, np.asarray(transitions, np.float64))
+  bump = np.einsum("sa,sat->s", pi, np.asarray(transitions, np.float64) * (np.asarray(rewards) < 0))
+  t = np.flatnonzero(~np.asarray(absorbing, bool))
+  n = np.linalg.inv(np.eye(len(t)) - p[np.ix_(t, t)])
+  row = n[np.searchsorted(t, int(start))]
+  return row.sum(), row @ bump[t]
+
+
 def tabular_learning_np(next_state, rewards_sa, absorbing, start, method, eta, alpha, gamma,
                         epsilon, uniforms, max_episode_steps):
   """Plain-Python float64 loop of the tabular learner (softdmp_jax.tabular.learning), one

@@ -249,3 +249,33 @@ def test_maxpain_fixed_points_and_behaviour_match_a_float64_reference():
   steps, bumps = absorption_np(m.transitions, m.rewards, m.absorbing, m.start, pi_np)
   assert float(out["steps"]) == pytest.approx(steps, rel=1e-3)
   assert float(out["bumps"]) == pytest.approx(bumps, rel=1e-3, abs=1e-5)
+
+
+def _moves_to(m, targets):
+  """Fewest moves from each state to any of `targets` (breadth-first, over next_state)."""
+  ns, dist = np.asarray(m.next_state), np.full(m.num_states, np.inf)
+  dist[targets] = 0
+  frontier = list(targets)
+  while frontier:
+    reached = [s for s in range(m.num_states) if dist[s] == np.inf
+               and not m.absorbing[s] and np.isin(ns[s], frontier).any()]
+    for s in reached:
+      dist[s] = dist[frontier[0]] + 1
+    frontier = reached
+  return dist
+
+
+@pytest.mark.parametrize("gamma_plus", [0.99, 0.9])
+def test_dmp_acts_from_pi_plus_where_the_discounted_goal_outweighs_the_nearest_wall(gamma_plus):
+  """DMP's exact modules on a robot maze's cells: V+* = 5 gamma+^(d - 1), d moves to the goal,
+  and |V-*| = 5 x 0.9^k, k moves to a cell where a bump can happen (bumping for ever there is
+  -0.5 / (1 - 0.9)), so the hard-max weight is 1 exactly where gamma+^(d - 1) >= 0.9^k."""
+  m = mdps.layout_grid_maze("umaze", bump_reward=-0.5, goal_reward=5.0)
+  plus, minus = maxpain_qvi(m, INF, -INF, gamma_plus, 0.9)
+  _, w = maxpain_behaviour(plus.q, minus.q, INF, -INF)
+  d = _moves_to(m, list(np.flatnonzero(m.absorbing)))
+  k = _moves_to(m, list(np.flatnonzero((np.asarray(m.expected_reward()) < 0).any(1))))
+  live = ~np.asarray(m.absorbing)
+  rule = gamma_plus ** (d - 1) >= 0.9 ** k
+  np.testing.assert_array_equal(np.asarray(w)[live], rule[live])
+  assert 10 < rule[live].sum() < live.sum() - 10

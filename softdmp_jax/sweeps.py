@@ -225,7 +225,7 @@ def _run_qvi(spec: Spec, mdp, out_dir, progress, log):
     log("  warning: some etas hit max_iters before tol; see summary.csv")
   written = ["summary.csv", "arrays.npz", *figures]
   if c.maxpain:
-    eta_sql = etas[etas >= 0]  # SQL acts from exp(|eta| Q): a negative eta is no policy of its
+    eta_sql = etas[etas >= 0]  # SQL acts from exp(|eta| Q): a negative eta repeats its twin
     eta_plus, eta_minus = np.asarray(c.maxpain, np.float32).T
     outcomes = jax.device_get(jax.jit(lambda: behaviour_outcomes(
         mdp, eta_sql, eta_plus, eta_minus, c.gamma, c.gamma_minus, c.horizon, c.epsilon,

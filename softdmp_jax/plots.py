@@ -63,6 +63,30 @@ def grid_values(mdp: TabularMDP, values: dict[str, np.ndarray], title: str):
   return fig
 
 
+def grid_weights(mdp: TabularMDP, panels: dict[str, tuple[np.ndarray, np.ndarray]], title: str):
+  """Where a MaxPain behaviour policy acts from pi+ and where it goes: per panel, the cells
+  where w = 1 (light) or 0 (dark), and dots sized by the expected visits of a walk from the
+  start (larger: more visits; a cycle shows as two large dots). panels: {title: (w [S],
+  visits [S])}."""
+  n = len(panels)
+  cols = min(n, 3)
+  rows = -(-n // cols)
+  fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.4 * rows), squeeze=False)
+  for ax in axes.ravel()[n:]:
+    ax.set_visible(False)
+  for ax, (name, (w, visits)) in zip(axes.ravel(), panels.items()):
+    ax.imshow(_grid_of(mdp, w), cmap="cividis", vmin=-0.3, vmax=1.3)
+    _draw_maze(ax, mdp)
+    seen = visits > 1e-3
+    r, c = np.asarray(mdp.cells).T
+    ax.scatter(c[seen], r[seen], s=4 + 12 * np.log1p(visits[seen]), color="tab:red", lw=0)
+    ax.set_title(name, fontsize=8)
+    ax.set_xticks([])
+    ax.set_yticks([])
+  fig.suptitle(title, fontsize=9)
+  return fig
+
+
 def tied_actions(q: np.ndarray, use_max: bool, rtol: float = 1e-6) -> np.ndarray:
   """[S, A] bool: the actions within rtol of the row's max (or min)."""
   ext = q.max(-1, keepdims=True) if use_max else q.min(-1, keepdims=True)

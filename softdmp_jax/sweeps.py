@@ -230,12 +230,12 @@ def _run_qvi(spec: Spec, mdp, out_dir, progress, log):
     outcomes = jax.device_get(jax.jit(lambda: behaviour_outcomes(
         mdp, eta_sql, eta_plus, eta_minus, c.gamma, c.gamma_minus, c.horizon, c.epsilon,
         c.tol, c.max_iters))())
-    rows = report.qvi_behaviour_report(out_dir, eta_sql, c.maxpain, outcomes)
+    rows = report.qvi_behaviour_report(mdp, out_dir, eta_sql, c.maxpain, outcomes)
     log(f"  behaviour policies over {c.horizon} steps from the start (epsilon {c.epsilon}): "
         f"{len(rows)} rows in behaviour.csv")
     if not all(r["converged"] for r in rows):
       log("  warning: some fixed points hit max_iters before tol; see behaviour.csv")
-    written.insert(2, "behaviour.csv")
+    written[2:2] = ["behaviour.csv", *(["behaviour.png"] if mdp.cells else [])]
   log(f"  wrote {out_dir}/ ({', '.join(written)})")
   return {"figures": figures}
 

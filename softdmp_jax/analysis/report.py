@@ -184,11 +184,12 @@ def qvi_report(spec: Spec, mdp, out_dir, etas: np.ndarray, res, greedy_steps=Non
   return rows, [f for f, _ in figures]
 
 
-def qvi_behaviour_report(out_dir, eta_sql, pairs, outcomes) -> list[dict]:
+def qvi_behaviour_report(mdp, out_dir, eta_sql, pairs, outcomes) -> list[dict]:
   """behaviour.csv of a QVI sweep with MaxPain pairs: per method, eta and reading, what its
   behaviour policy at the exact fixed points does from the start (tabular.qvi.
   behaviour_outcomes): the probability of the goal within the horizon, the expected steps and
-  bumps, and for MaxPain the share of steps acting from pi+. Returns the rows."""
+  bumps, and for MaxPain the share of steps acting from pi+. On a grid, behaviour.png maps
+  each pair's w and its greedy walk's visits. Returns the rows."""
   readings = ("soft", "greedy")
   rows = []
   for method, etas in (("sql", [plots.eta_label(float(e)) for e in eta_sql]),
@@ -203,4 +204,13 @@ def qvi_behaviour_report(out_dir, eta_sql, pairs, outcomes) -> list[dict]:
                      "from_plus": float(o["from_plus"][i, j]) if "from_plus" in o else "",
                      "converged": bool(o["converged"][i])})
   results.save_csv(out_dir / "behaviour.csv", rows)
+  if mdp.cells:
+    o, greedy = outcomes["maxpain"], readings.index("greedy")
+    panels = {f"({plots.eta_label(p)}, {plots.eta_label(m)}): pi+ on {o['from_plus'][i, greedy]:.2f} "
+              f"of steps, goal {o['reach'][i, greedy]:.2f}": (o["w"][i], o["visits"][i, greedy])
+              for i, (p, m) in enumerate(pairs)}
+    fig = plots.grid_weights(mdp, panels, f"{mdp.name}: where MaxPain acts from pi+ (light) "
+                             "and where its greedy walk goes (dots)")
+    results.save_figure(out_dir / "behaviour.png", fig)
+    plots.plt.close(fig)
   return rows

@@ -303,8 +303,9 @@ def behaviour_outcomes(mdp: TabularMDP, eta_sql, eta_plus, eta_minus, gamma, gam
 
   Returns:
     {"sql": ..., "maxpain": ...}, each a dict of arrays [E or P, 2] (the readings soft,
-    greedy): reach, steps, bumps, from_plus (MaxPain only: the share of steps acting from
-    pi+), and converged [E or P] (every fixed point within tol).
+    greedy): reach, steps, bumps, visits [E or P, 2, S], from_plus (MaxPain only: the share
+    of steps acting from pi+), and converged [E or P] (every fixed point within tol); MaxPain
+    also has w [P, S], 1 where it acts from pi+.
   """
   readings = jnp.asarray([BEHAVIOURS.index("soft"), BEHAVIOURS.index("greedy")])
   tau = 1.0  # read by the boltzmann reading only
@@ -328,7 +329,8 @@ def behaviour_outcomes(mdp: TabularMDP, eta_sql, eta_plus, eta_minus, gamma, gam
   over = lambda f, n: jax.vmap(jax.vmap(f, (None,) * n + (0,)), (0,) * n + (None,))
   out_sql = over(sql, 2)(res.q, eta_sql, readings)
   out_mp = over(maxpain, 4)(plus.q, minus.q, eta_plus, eta_minus, readings)
-  drop = lambda d: {k: v for k, v in d.items() if k != "visits"}
-  return {"sql": {**drop(out_sql), "converged": res.residual <= tol},
-          "maxpain": {**drop(out_mp),
+  w = jax.vmap(lambda qp, qm, ep, em: maxpain_behaviour(qp, qm, ep, em)[1])(
+      plus.q, minus.q, eta_plus, eta_minus)
+  return {"sql": {**out_sql, "converged": res.residual <= tol},
+          "maxpain": {**out_mp, "w": w,
                       "converged": (plus.residual <= tol) & (minus.residual <= tol)}}

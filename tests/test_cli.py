@@ -222,6 +222,7 @@ def test_layout_qvi_sweep_reaches_the_goal_by_the_shortest_path(tmp_path):
   assert float(greedy["steps"]) == pytest.approx(shortest) and float(greedy["bumps"]) == 0
   assert len(behaviour) == 2 + 2 * 6 and greedy["from_plus"] == ""
   assert 0 < float(behaviour["maxpain", "(+inf, -inf)", "greedy"]["from_plus"]) < 1
+  assert (tmp_path / "maze_layouts_qvi" / "behaviour.png").stat().st_size > 10_000
 
 
 def test_learning_sweep_small(tmp_path):

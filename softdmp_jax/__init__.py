@@ -1,13 +1,14 @@
 """softdmp-jax: reward-punishment reinforcement learning with maximum entropy (softDMP).
 
 The paper's operators, the tabular MDPs and exact QVI are importable from the top level
-(`sd.mellowmax`, `sd.grid_maze`, `sd.chain`, `sd.TabularMDP`, `sd.q_value_iteration`), and so
-are the maze environment (`sd.make_env`, `sd.MazeOptions`), the gymnax adapter
-(`sd.make_gymnax_env`) and the deep learner (`sd.make_train`, `sd.DeepConfig`,
-`sd.hparams_for`, `sd.stack_hparams`) and the sweeps (`sd.load_spec`, `sd.run_sweep`),
-imported on first use. The env contract the learner
-reads is `softdmp_jax.envs.base`; the tabular learner lives in `softdmp_jax.tabular.learning`,
-the command line in `softdmp_jax.cli` (`softdmp`).
+(`sd.mellowmax`, `sd.grid_maze`, `sd.chain`, `sd.TabularMDP`, `sd.q_value_iteration`; the
+MaxPain modules' fixed points and their behaviour, `sd.maxpain_qvi`, `sd.maxpain_behaviour`,
+`sd.policy_outcomes`, `sd.behaviour_outcomes`), and so are the maze environment (`sd.make_env`,
+`sd.MazeOptions`), the gymnax adapter (`sd.make_gymnax_env`) and the deep learner
+(`sd.make_train`, `sd.DeepConfig`, `sd.hparams_for`, `sd.stack_hparams`) and the sweeps
+(`sd.load_spec`, `sd.run_sweep`), imported on first use. The env contract the learner reads is
+`softdmp_jax.envs.base`; the tabular learner lives in `softdmp_jax.tabular.learning`, the
+command line in `softdmp_jax.cli` (`softdmp`).
 """
 from softdmp_jax.operators import (  # noqa: F401
     discriminator,
@@ -21,7 +22,13 @@ from softdmp_jax.operators import (  # noqa: F401
     split_reward,
 )
 from softdmp_jax.tabular.mdp import TabularMDP, chain, grid_maze, layout_grid_maze  # noqa: F401
-from softdmp_jax.tabular.qvi import q_value_iteration  # noqa: F401
+from softdmp_jax.tabular.qvi import (  # noqa: F401
+    behaviour_outcomes,
+    maxpain_behaviour,
+    maxpain_qvi,
+    policy_outcomes,
+    q_value_iteration,
+)
 
 __version__ = "0.1.0"
 

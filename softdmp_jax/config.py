@@ -22,14 +22,14 @@ from typing import Any, Callable
 from softdmp_jax.deep.agent import DeepConfig, hparams_for
 from softdmp_jax.envs.adapters.gymnax import GymnaxOptions
 from softdmp_jax.envs.maze_env import MazeOptions, make_env
-from softdmp_jax.options import (OptionError, gamma, kind_of, nonneg, one_of, positive, prob,
-                                 settable)
+from softdmp_jax.options import (OptionError, gamma, kind_of, nonneg, nonpos, one_of, positive,
+                                 prob, settable)
 from softdmp_jax.policies import BEHAVIOURS, FIXED_ETAS, METHODS, HParams, is_maxpain, learner_of
 from softdmp_jax.spec import (DEEP_KINDS, AgentDefaults, Checkpoints, MDPSpec, QVISpec,
                               Run, Seeds, Spec, TabularDefaults, completed)
 from softdmp_jax.tabular.learning import TabularConfig
 from softdmp_jax.tabular.mdp import chain, grid_maze
-from softdmp_jax.tabular.qvi import q_value_iteration
+from softdmp_jax.tabular.qvi import behaviour_outcomes, q_value_iteration
 
 SWEEP_DIR = pathlib.Path(__file__).resolve().parents[1] / "sweeps"
 
@@ -88,6 +88,7 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
   """For each experiment kind, each section's keys. The settings the code runs on are read
   off their dataclasses and signatures, so that a default or a check is written once."""
   grid, chn, qvi = _defaults(grid_maze), _defaults(chain), _defaults(q_value_iteration)
+  outcomes = _defaults(behaviour_outcomes)
   mdp = {
       "kind": Key("str", "grid", one_of("grid", "chain", "layout"),
                   "grid (ASCII maze), chain, or layout (a robot maze's cell grid)"),
@@ -138,15 +139,15 @@ def schemas() -> dict[str, dict[str, dict[str, Key]]]:
               "tol": Key("float", qvi["tol"], positive, "sup-norm tolerance"),
               "max_iters": Key("int", qvi["max_iters"], positive),
               # the MaxPain modules' fixed points and what their behaviour policy does
-              "eta_plus": Key("etas", None, lambda x: None if x >= 0 else "must be >= 0",
+              "eta_plus": Key("etas", None, nonneg,
                               "MaxPain: Q+'s etas, paired with eta_minus (behaviour.csv)"),
-              "eta_minus": Key("etas", None, lambda x: None if x <= 0 else "must be <= 0",
+              "eta_minus": Key("etas", None, nonpos,
                                "MaxPain: Q-'s etas, one per eta_plus"),
               "gamma_minus": Key("float", maxpain["gamma_minus"], gamma,
                                  "MaxPain: Q-'s discount (Q+ and SQL take gamma)"),
               "horizon": Key("int", 300, positive,
                              "behaviour.csv: steps each policy is followed from the start"),
-              "epsilon": Key("float", 0.0, prob,
+              "epsilon": Key("float", outcomes["epsilon"], prob,
                              "behaviour.csv: probability of a uniform action at each step"),
           },
       },

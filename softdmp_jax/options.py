@@ -91,6 +91,10 @@ def nonneg(x):
   return None if x >= 0 else "must be >= 0"
 
 
+def nonpos(x):
+  return None if x <= 0 else "must be <= 0"
+
+
 def positive_int(x):
   ok = isinstance(x, int) and not isinstance(x, bool) and x >= 1
   return None if ok else "must be a positive integer"

@@ -319,8 +319,7 @@ def behaviour_outcomes(mdp: TabularMDP, eta_sql, eta_plus, eta_minus, gamma, gam
     pi, w = maxpain_behaviour(q_plus, q_minus, eta_p, eta_m,
                               acting_etas(reading, jnp.stack([eta_p, eta_m]), tau))
     out = policy_outcomes(mdp, pi, horizon, epsilon)
-    out["from_plus"] = out["visits"] @ w / out["steps"]
-    return out
+    return {**out, "from_plus": out["visits"] @ w / out["steps"], "w": w}
 
   eta_sql, eta_plus, eta_minus = (jnp.asarray(x, jnp.float32)
                                   for x in (eta_sql, eta_plus, eta_minus))
@@ -329,8 +328,7 @@ def behaviour_outcomes(mdp: TabularMDP, eta_sql, eta_plus, eta_minus, gamma, gam
   over = lambda f, n: jax.vmap(jax.vmap(f, (None,) * n + (0,)), (0,) * n + (None,))
   out_sql = over(sql, 2)(res.q, eta_sql, readings)
   out_mp = over(maxpain, 4)(plus.q, minus.q, eta_plus, eta_minus, readings)
-  w = jax.vmap(lambda qp, qm, ep, em: maxpain_behaviour(qp, qm, ep, em)[1])(
-      plus.q, minus.q, eta_plus, eta_minus)
+  # w compares the backup's values, so it is the same under every reading
   return {"sql": {**out_sql, "converged": res.residual <= tol},
-          "maxpain": {**out_mp, "w": w,
+          "maxpain": {**out_mp, "w": out_mp["w"][:, 0],
                       "converged": (plus.residual <= tol) & (minus.residual <= tol)}}

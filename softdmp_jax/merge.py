@@ -111,9 +111,9 @@ def _first_episodes(part: tuple, cap: int) -> tuple:
 
 def _parts(folders) -> tuple[list[tuple], dict]:
   """(first seed, seeds, folder, config, manifest, agents) of each finished folder, each
-  keeping as many episodes per agent as the one that records fewest, and {folder: a line}
+  keeping as many episodes per agent as the one that records fewest, and {folder: [lines]}
   for each part whose record that cuts (the merged summary would otherwise read as if it
-  were the part's own)."""
+  were the part's own) or whose missing parameters leave the merge without any."""
   if len(folders) < 2:
     raise MergeError("merge needs at least two results folders")
   parts = []
@@ -126,9 +126,15 @@ def _parts(folders) -> tuple[list[tuple], dict]:
       raise MergeError(f"{folder}/config.json lacks learning.seeds ({err})") from None
   # the agents' parameters merge only where every part has them (older folders have none)
   has_params = [any(k.startswith(results.PARAMS_PREFIX) for k in p[5]) for p in parts]
+  notes: dict = {}
   if not all(has_params):
     parts = [p[:5] + ({k: v for k, v in p[5].items()
                        if not k.startswith(results.PARAMS_PREFIX)},) for p in parts]
+    if any(has_params):  # said, since `softdmp rollout` then cannot run the others' agents
+      for p, has in zip(parts, has_params, strict=True):
+        if not has:
+          notes[p[2]] = [f"{p[2]} has no params.npz of every agent, so the merged folder "
+                         "keeps no agent's parameters"]
   for p in parts:
     done, n_steps = p[4].get("timing", {}).get("steps_done"), p[3]["learning"].get("n_steps")
     if done != n_steps:
@@ -138,10 +144,12 @@ def _parts(folders) -> tuple[list[tuple], dict]:
       raise MergeError(f"{p[2]}/agents.npz does not hold {len(p[3]['run'])} configurations x "
                        f"{p[1]} seeds ({', '.join(wrong) or 'no labels'})")
   cap = min(p[3]["learning"]["max_episodes"] for p in parts)
-  cuts = {p[2]: f"{p[2]} records up to {p[3]['learning']['max_episodes']} episodes per agent: the "
+  for p in parts:
+    if p[3]["learning"]["max_episodes"] > cap and "count" in p[5]:
+      notes.setdefault(p[2], []).append(
+          f"{p[2]} records up to {p[3]['learning']['max_episodes']} episodes per agent: the "
           f"merge keeps the first {cap}, the fewest a part records"
-          f" ({int((p[5]['count'] > cap).sum())} of its agents finished more)"
-          for p in parts if p[3]["learning"]["max_episodes"] > cap and "count" in p[5]}
+          f" ({int((p[5]['count'] > cap).sum())} of its agents finished more)")
   parts = [_first_episodes(p, cap) for p in parts]
   base = parts[0]
   for p in parts[1:]:
@@ -152,7 +160,7 @@ def _parts(folders) -> tuple[list[tuple], dict]:
       if p[5][k].shape[1:] != base[5][k].shape[1:]:
         raise MergeError(f"agents.npz's {k} has other shapes in {base[2]} and {p[2]} "
                          f"({base[5][k].shape[1:]} against {p[5][k].shape[1:]})")
-  return parts, cuts
+  return parts, notes
 
 
 def _configurations(part: tuple) -> list[tuple]:
@@ -227,7 +235,7 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
   out_dir = pathlib.Path(out_dir)
   if out_dir.exists() and any(out_dir.iterdir()):
     raise MergeError(f"{out_dir}: exists and is not empty; merge into a new folder")
-  parts, cuts = _parts(folders)
+  parts, notes = _parts(folders)
   by_label: dict[str, list] = {}
   for part in parts:
     for one in _configurations(part):
@@ -264,7 +272,7 @@ def merge(folders: list, out_dir, seeds: tuple[int, int] | None = None,
                     results.manifest(started, time.perf_counter() - t, extra))
   log(f"{what} into {out_dir}/")
   for p, _ in used:
-    if p[2] in cuts:
-      log(f"  note: {cuts[p[2]]}")
+    for line in notes.get(p[2], ()):
+      log(f"  note: {line}")
   redraw(out_dir, log=log)
   return out_dir

@@ -913,9 +913,9 @@ def test_the_preregistered_grids_are_the_papers_17_configurations_on_held_out_se
     assert cfg["learning"]["gamma"] == (0.9 if name == "paper_umaze_gamma09" else 0.99), name
 
 
-def test_merge_joins_the_agents_parameters(tmaze_sweep, tmp_path):
+def test_merge_joins_the_agents_parameters(tmaze_sweep, tmp_path, capsys):
   """params.npz merges agent by agent as agents.npz does (each configuration's seed ranges
-  in seed order); where a part has none, the merge has none and still succeeds."""
+  in seed order); where a part has none, the merge has none, says so and still succeeds."""
   from softdmp_jax import results
 
   cfg = json.loads((tmaze_sweep / "config.json").read_text())
@@ -933,9 +933,12 @@ def test_merge_joins_the_agents_parameters(tmaze_sweep, tmp_path):
     np.testing.assert_array_equal(f[name], leaf)
   with np.load(tmp_path / "m" / "agents.npz") as f:
     assert name not in f.files
+  assert "params.npz" not in capsys.readouterr().out
   (b / "params.npz").unlink()
   assert cli.main(["merge", str(b), str(a), "--out", str(tmp_path / "m2")]) == 0
   assert not (tmp_path / "m2" / "params.npz").exists()
+  assert (f"note: {b} has no params.npz of every agent, so the merged folder keeps no agent's "
+          "parameters") in capsys.readouterr().out
   # a file that keeps only the report's agents (keep_params) does not merge either
   assert results.keep_params(a / "params.npz", [4, 1, 4]) == [1, 4]
   with np.load(a / "params.npz") as f:

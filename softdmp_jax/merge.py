@@ -130,11 +130,10 @@ def _parts(folders) -> tuple[list[tuple], dict]:
   if not all(has_params):
     parts = [p[:5] + ({k: v for k, v in p[5].items()
                        if not k.startswith(results.PARAMS_PREFIX)},) for p in parts]
-    if any(has_params):  # said, since `softdmp rollout` then cannot run the others' agents
-      for p, has in zip(parts, has_params, strict=True):
-        if not has:
-          notes[p[2]] = [f"{p[2]} has no params.npz of every agent, so the merged folder "
-                         "keeps no agent's parameters"]
+    for p, has in zip(parts, has_params, strict=True):  # `softdmp rollout` needs them
+      if not has:
+        notes[p[2]] = [f"{p[2]} has no params.npz of every agent, so the merged folder keeps "
+                       "no agent's parameters"]
   for p in parts:
     done, n_steps = p[4].get("timing", {}).get("steps_done"), p[3]["learning"].get("n_steps")
     if done != n_steps:

@@ -223,6 +223,12 @@ def test_layout_qvi_sweep_reaches_the_goal_by_the_shortest_path(tmp_path):
   assert len(behaviour) == 2 + 2 * 6 and greedy["from_plus"] == ""
   assert 0 < float(behaviour["maxpain", "(+inf, -inf)", "greedy"]["from_plus"]) < 1
   assert (tmp_path / "maze_layouts_qvi" / "behaviour.png").stat().st_size > 10_000
+  # with no eta >= 0 there is no SQL row, and the MaxPain pairs' rows do not depend on them
+  assert cli.main(["sweep", "maze_layouts_qvi", "--no-progress", "--out", str(tmp_path / "neg"),
+                   "--set", "mdp.maze=tmaze", "--set", "qvi.eta=[-inf]"]) == 0
+  alone = {(r["method"], r["eta"], r["reading"]): r for r in
+           csv.DictReader(open(tmp_path / "neg" / "maze_layouts_qvi" / "behaviour.csv"))}
+  assert alone == {k: r for k, r in behaviour.items() if k[0] == "maxpain"} and len(alone) == 12
 
 
 def test_learning_sweep_small(tmp_path):

@@ -199,7 +199,7 @@ def test_layout_qvi_sweep_reaches_the_goal_by_the_shortest_path(tmp_path):
   greedily on the max operator's fixed point takes a breadth-first search's fewest moves."""
   from softdmp_jax.envs.layout import load_layout
   from softdmp_jax.tabular.mdp import layout_grid_maze
-  from test_tabular import _bfs_steps
+  from test_tabular import _moves_to
 
   layout, m = load_layout("tmaze"), layout_grid_maze("tmaze", -0.5, 5.0)
   assert m.name == "tmaze"
@@ -212,7 +212,7 @@ def test_layout_qvi_sweep_reaches_the_goal_by_the_shortest_path(tmp_path):
   assert cli.main(["sweep", "maze_layouts_qvi", "--no-progress", "--out", str(tmp_path),
                    "--set", "mdp.maze=tmaze", "--set", "qvi.eta=[inf]"]) == 0
   row, = csv.DictReader(open(tmp_path / "maze_layouts_qvi" / "summary.csv"))
-  shortest = _bfs_steps(np.asarray(m.next_state), np.asarray(m.absorbing), m.start)
+  shortest = _moves_to(m, np.flatnonzero(m.absorbing))[m.start]
   assert int(row["greedy_steps_to_goal"]) == shortest > 0
   # behaviour.csv follows each policy from the start: greedy on Q*_max, the shortest path
   behaviour = {(r["method"], r["eta"], r["reading"]): r

@@ -1,5 +1,4 @@
 """Tabular MDPs and exact QVI against float64 NumPy references and the paper's closed forms."""
-import collections
 
 import jax
 import jax.numpy as jnp
@@ -152,18 +151,18 @@ def test_next_state_is_derived_or_checked(grid):
   jax.tree.map(lambda x: 0, grid)  # placeholder leaves (tree maps, in_axes) are not checked
 
 
-def _bfs_steps(next_state, absorbing, start):
-  """Fewest moves from start to an absorbing state (breadth-first search)."""
-  dist, queue = {int(start): 0}, collections.deque([int(start)])
-  while queue:
-    s = queue.popleft()
-    if absorbing[s]:
-      return dist[s]
-    for t in map(int, next_state[s]):
-      if t not in dist:
-        dist[t] = dist[s] + 1
-        queue.append(t)
-  raise AssertionError("the goal is unreachable")
+def _moves_to(m, targets):
+  """Fewest moves from each state to any of `targets` (breadth-first, over next_state)."""
+  ns, dist = np.asarray(m.next_state), np.full(m.num_states, np.inf)
+  dist[targets] = 0
+  frontier = list(targets)
+  while frontier:
+    reached = [s for s in range(m.num_states) if dist[s] == np.inf
+               and not m.absorbing[s] and np.isin(ns[s], frontier).any()]
+    for s in reached:
+      dist[s] = dist[frontier[0]] + 1
+    frontier = reached
+  return dist
 
 
 def _greedy_np(next_state, absorbing, start, q, max_steps):
@@ -193,7 +192,8 @@ def test_greedy_on_the_mean_backup_parks_away_from_the_goal():
         m.transitions, m.rewards, m.absorbing, float(e), 0.99, tol=1e-9, max_iters=20_000)[0],
         500) for e in etas]
     assert steps[bump] == ref
-  shortest = _bfs_steps(ns, ab, m.start)  # the walls are the same at either bump reward
+  # the walls, and so the fewest moves, are the same at either bump reward
+  shortest = _moves_to(m, np.flatnonzero(ab))[m.start]
   assert shortest == 16
   assert steps[-0.5][0] == -1 and steps[-0.5][2] == shortest
   assert steps[0.0] == [shortest] * 3
@@ -249,20 +249,6 @@ def test_maxpain_fixed_points_and_behaviour_match_a_float64_reference():
   steps, bumps = absorption_np(m.transitions, m.rewards, m.absorbing, m.start, pi_np)
   assert float(out["steps"]) == pytest.approx(steps, rel=1e-3)
   assert float(out["bumps"]) == pytest.approx(bumps, rel=1e-3, abs=1e-5)
-
-
-def _moves_to(m, targets):
-  """Fewest moves from each state to any of `targets` (breadth-first, over next_state)."""
-  ns, dist = np.asarray(m.next_state), np.full(m.num_states, np.inf)
-  dist[targets] = 0
-  frontier = list(targets)
-  while frontier:
-    reached = [s for s in range(m.num_states) if dist[s] == np.inf
-               and not m.absorbing[s] and np.isin(ns[s], frontier).any()]
-    for s in reached:
-      dist[s] = dist[frontier[0]] + 1
-    frontier = reached
-  return dist
 
 
 @pytest.mark.parametrize("gamma_plus", [0.99, 0.9])

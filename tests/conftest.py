@@ -128,7 +128,7 @@ def synthetic_agents(cfg: dict, rng: np.random.Generator) -> dict:
   return {k: np.asarray(v) for k, v in out.items()}
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def tmaze_sweep(tmp_path_factory) -> pathlib.Path:
   """A finished T-maze sweep's results folder (the shipped tmaze config: 17 configurations
   x 5 seeds) with synthetic episodes, written as a sweep writes it: config.json,

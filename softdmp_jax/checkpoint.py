@@ -8,6 +8,7 @@ it; resuming with a different config is refused.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 
@@ -36,17 +37,37 @@ def _to_storable(state) -> dict:
   return {f"{i:05d}": x for i, x in enumerate(raw) if x.size > 0}
 
 
-def _from_storable(stored: dict, like):
+@dataclasses.dataclass(frozen=True)
+class _Restored:
+  """Where a stored array goes back into the state: typed PRNG keys are rewrapped with
+  their implementation."""
+  key_impl: object = None
+
+
+def _template(like, donate: bool):
+  """`like`'s tree with its stored leaves marked _Restored (empty arrays kept as they are);
+  donate: delete those leaves' buffers."""
   leaves, treedef = jax.tree.flatten(like)
+  marked = [x if x.size == 0 else _Restored(jax.random.key_impl(x) if _is_key(x) else None)
+            for x in leaves]
+  if donate:
+    for x in leaves:
+      if x.size > 0 and isinstance(x, jax.Array):
+        x.delete()
+  return jax.tree.unflatten(treedef, marked)
+
+
+def _from_storable(stored: dict, template):
+  """The state from the stored arrays by position, into `_template`'s tree."""
+  leaves, treedef = jax.tree.flatten(template)
   out = []
   for i, x in enumerate(leaves):
-    s = stored.get(f"{i:05d}")
-    if s is None:
+    if not isinstance(x, _Restored):
       out.append(x)  # an empty array
-    elif _is_key(x):
-      out.append(jax.random.wrap_key_data(s, impl=jax.random.key_impl(x)))
+    elif x.key_impl is not None:
+      out.append(jax.random.wrap_key_data(stored[f"{i:05d}"], impl=x.key_impl))
     else:
-      out.append(s)
+      out.append(stored[f"{i:05d}"])
   return jax.tree.unflatten(treedef, out)
 
 
@@ -168,8 +189,11 @@ class SweepCheckpoints:
     self.manager.save(chunks_done, args=ocp.args.StandardSave(_to_storable(state)))
     self.manager.wait_until_finished()
 
-  def restore(self, like):
-    """(chunks_done, state) from the newest checkpoint, shaped and sharded like `like`."""
+  def restore(self, like, *, donate: bool = False):
+    """(chunks_done, state) from the newest checkpoint, shaped and sharded like `like`.
+    donate: free `like`'s buffers once the checkpoint is found to match it, before the stored
+    state loads, so that a resume holds one state at its peak, not two (a grid sized to fill
+    its device holds only one); `like` is then unusable."""
     step = self.latest()
     if step is None:
       raise CheckpointError(f"{self.folder}: no checkpoint to resume from")
@@ -178,16 +202,19 @@ class SweepCheckpoints:
     if why:
       raise CheckpointError(f"{self.folder}: saved with another config ({why}); rerun "
                             "without --resume to start over")
-    like_stored = _to_storable(like)
+    like_stored = {k: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding)
+                   for k, x in _to_storable(like).items()}
     if self._own_files:
       with np.load(self._npz(step)) as f:
         _check_layout(self.folder, {k: (f[k].shape, f[k].dtype) for k in f.files}, like_stored)
+        template = _template(like, donate)
         stored = {k: jax.device_put(f[k], like_stored[k].sharding) for k in f.files}
     else:
       meta = self.manager.item_metadata(step)
       _check_layout(self.folder, {k: (m.shape, m.dtype) for k, m in meta.items()}, like_stored)
+      template = _template(like, donate)
       stored = self.manager.restore(step, args=ocp.args.StandardRestore(like_stored))
-    return step, _from_storable(stored, like)
+    return step, _from_storable(stored, template)
 
   def close(self) -> None:
     if self._manager is not None:

@@ -733,3 +733,46 @@ def test_resume_into_another_state_layout_is_refused_by_name(tmp_path):
     SweepCheckpoints(tmp_path / "checkpoint", cfg).restore({**two, "extra": jnp.ones(2)})
   step, back = SweepCheckpoints(tmp_path / "checkpoint", cfg).restore(two)
   assert step == 1 and back["replay"].shape == (2, 5, 3)
+
+
+def test_donating_restore_frees_the_template_only_once_the_layout_matches(tmp_path):
+  """restore(like, donate=True) deletes like's buffers (a resume holds one state at its peak)
+  and returns the saved values, typed PRNG keys and empty arrays included; a refused layout
+  leaves like usable."""
+  from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
+
+  cfg = {"learning": {"seeds": 2}}
+  saved = {"key": jax.random.split(jax.random.key(3), 2), "x": jnp.arange(6.0).reshape(2, 3),
+           "empty": jnp.zeros((2, 0))}
+  ckpt = SweepCheckpoints(tmp_path / "checkpoint", cfg)
+  ckpt.save(4, saved)
+  ckpt.close()
+  wrong = {**saved, "x": jnp.zeros((3, 3))}
+  with pytest.raises(CheckpointError,
+                     match=r"saved as float32\[2, 3\], expected float32\[3, 3\]"):
+    SweepCheckpoints(tmp_path / "checkpoint", cfg).restore(wrong, donate=True)
+  assert not wrong["x"].is_deleted() and float(wrong["x"].sum()) == 0.0
+  like = {"key": jax.random.split(jax.random.key(0), 2), "x": jnp.zeros((2, 3)),
+          "empty": jnp.zeros((2, 0))}
+  step, back = SweepCheckpoints(tmp_path / "checkpoint", cfg).restore(like, donate=True)
+  assert step == 4 and like["x"].is_deleted() and like["key"].is_deleted()
+  np.testing.assert_array_equal(back["x"], saved["x"])
+  np.testing.assert_array_equal(jax.random.key_data(back["key"]), jax.random.key_data(saved["key"]))
+  assert jax.random.key_impl(back["key"]) == jax.random.key_impl(saved["key"])
+  assert back["empty"].shape == (2, 0)
+
+
+def test_a_step_that_cannot_start_cusolver_says_which_setting_to_lower(monkeypatch):
+  """XLA's cuSolver failure (seen at 204 agents x 64 robots on an 80 GB H100 with JAX holding
+  0.95 of it) becomes one DeviceMemoryError naming the setting; other XLA errors pass."""
+  from softdmp_jax.deep.sweep import cuda_libraries_out_of_memory
+  from softdmp_jax.parallel import DeviceMemoryError
+
+  monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.95")
+  xla = jax.errors.JaxRuntimeError("INTERNAL: jaxlib/gpu/solver_handle_pool.cc:37: operation "
+                                   "gpusolverDnCreate(&handle) failed: cuSolver internal error")
+  err = cuda_libraries_out_of_memory(xla, 204)
+  assert isinstance(err, DeviceMemoryError)
+  assert "204 agents" in str(err) and "holds 0.95" in str(err)
+  assert "XLA_PYTHON_CLIENT_MEM_FRACTION=0.90" in str(err)
+  assert cuda_libraries_out_of_memory(jax.errors.JaxRuntimeError("INTERNAL: other"), 4) is None

@@ -64,7 +64,7 @@ def restore(folder, specs: list[Spec]) -> tuple:
     raise CheckpointError(f"{path}: holds {stored} agents, its config {n}")
   hp, keys = pad_batch((grid.hp, grid.keys), stored)[0] if stored > n else (grid.hp, grid.keys)
   try:
-    chunks, state = ckpt.restore(jax.jit(trainer.init)(keys, hp))
+    chunks, state = ckpt.restore(jax.jit(trainer.init)(keys, hp), donate=True)
   finally:
     ckpt.close()
   return grid, trainer.network, chunks, state

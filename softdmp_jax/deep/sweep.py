@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -37,7 +38,7 @@ from softdmp_jax.deep.agent import (NO_TAIL, DeepHParams, hparams_for, make_trai
 from softdmp_jax.envs.base import Env
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.interrupts import StopAfterChunk
-from softdmp_jax.parallel import (batch_mesh, check_fits, compile_sharded,
+from softdmp_jax.parallel import (DeviceMemoryError, batch_mesh, check_fits, compile_sharded,
                                   lower_as_a_fresh_process, pad_batch, sharded, state_bytes)
 from softdmp_jax.policies import is_maxpain
 from softdmp_jax.random import sweep_seed_keys
@@ -209,7 +210,7 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
   log(f"  compiled in {compile_s:.1f} s; replay {mem / 1e6:.1f} MB per agent")
   start = 0
   if saved is not None:
-    start, state = ckpt.restore(state)
+    start, state = ckpt.restore(state, donate=True)
     log(f"  resumed from the checkpoint after chunk {start}/{dcfg.num_chunks}")
   elif resume:
     log("  no checkpoint found: starting from the beginning")
@@ -242,6 +243,8 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
           if stop.requested and c + 1 < dcfg.num_chunks:
             interrupted = True
             break
+    except jax.errors.JaxRuntimeError as e:
+      raise cuda_libraries_out_of_memory(e, n) or e
     except KeyboardInterrupt:  # a second signal, or Ctrl-C outside the main thread's handler
       interrupted = True
       if state.t.is_deleted():  # a second signal stopped a chunk whose input it had donated
@@ -275,6 +278,18 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
         f"({timing['agent_steps_per_s']:.0f} agent-steps/s, {timing['batched_step_ms']:.2f} "
         f"ms per batched step)")
   return _agent_arrays(state, n, labels), timing, interrupted
+
+
+def cuda_libraries_out_of_memory(error: Exception, agents: int) -> DeviceMemoryError | None:
+  """The error to raise instead of XLA's when a step could not start cuSolver (whose handle
+  lives outside JAX's share of the GPU, so JAX's own memory checks pass), else None."""
+  if "gpusolverDnCreate" not in str(error):
+    return None
+  share = os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.75")
+  return DeviceMemoryError(
+      f"cuSolver could not start beside {agents} agents' state: JAX holds {share} of the GPU "
+      "and the CUDA libraries need more of the rest; run again with "
+      "XLA_PYTHON_CLIENT_MEM_FRACTION=0.90 (--resume continues from the newest checkpoint)")
 
 
 def _load_shards(work: ResultsFolder, count) -> tuple[dict, dict]:

@@ -36,8 +36,10 @@ def use_all_cpu_cores(n: int | None = None) -> None:
 # A GPU's share JAX may take (its own default is 0.75). The many-agent programs hold most
 # of their memory in replay buffers and camera frames that live for the whole run, so the
 # default leaves a quarter of an 80 GB card idle while a 255-agent step needs more than
-# 60 GB. 0.95 leaves room for the CUDA libraries' workspaces (cuBLAS, cuDNN).
+# 60 GB. 0.95 leaves room for the CUDA libraries' workspaces (cuBLAS, cuDNN) up to 136 agents
+# x 64 robots; at 204 it leaves cuSolver too little (cuda_libraries_out_of_memory).
 GPU_MEMORY_FRACTION = "0.95"
+JAX_MEMORY_FRACTION = "0.75"  # JAX's own default, where neither variable is set
 
 
 def claim_gpu_memory() -> None:
@@ -51,6 +53,20 @@ def claim_gpu_memory() -> None:
 class DeviceMemoryError(MemoryError):
   """A run whose state cannot fit its devices; the message names the size and the settings
   that set it."""
+
+
+def cuda_libraries_out_of_memory(error: Exception, agents: int) -> DeviceMemoryError | None:
+  """The error to raise instead of XLA's when a step could not start cuSolver (whose handle
+  lives outside JAX's share of the GPU, so `check_fits` passes), naming a share 0.05 below
+  the one JAX holds; else None."""
+  if "gpusolverDnCreate" not in str(error):
+    return None
+  share = os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION", JAX_MEMORY_FRACTION)
+  return DeviceMemoryError(
+      f"cuSolver could not start beside {agents} agents' state: JAX holds {share} of the GPU "
+      "and the CUDA libraries need more of the rest; run again with "
+      f"XLA_PYTHON_CLIENT_MEM_FRACTION={float(share) - 0.05:.2f} (--resume continues from the "
+      "newest checkpoint)")
 
 
 def state_bytes(abstract_state) -> int:

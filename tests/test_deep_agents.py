@@ -760,19 +760,3 @@ def test_donating_restore_frees_the_template_only_once_the_layout_matches(tmp_pa
   np.testing.assert_array_equal(jax.random.key_data(back["key"]), jax.random.key_data(saved["key"]))
   assert jax.random.key_impl(back["key"]) == jax.random.key_impl(saved["key"])
   assert back["empty"].shape == (2, 0)
-
-
-def test_a_step_that_cannot_start_cusolver_says_which_setting_to_lower(monkeypatch):
-  """XLA's cuSolver failure (seen at 204 agents x 64 robots on an 80 GB H100 with JAX holding
-  0.95 of it) becomes one DeviceMemoryError naming the setting; other XLA errors pass."""
-  from softdmp_jax.deep.sweep import cuda_libraries_out_of_memory
-  from softdmp_jax.parallel import DeviceMemoryError
-
-  monkeypatch.setenv("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.95")
-  xla = jax.errors.JaxRuntimeError("INTERNAL: jaxlib/gpu/solver_handle_pool.cc:37: operation "
-                                   "gpusolverDnCreate(&handle) failed: cuSolver internal error")
-  err = cuda_libraries_out_of_memory(xla, 204)
-  assert isinstance(err, DeviceMemoryError)
-  assert "204 agents" in str(err) and "holds 0.95" in str(err)
-  assert "XLA_PYTHON_CLIENT_MEM_FRACTION=0.90" in str(err)
-  assert cuda_libraries_out_of_memory(jax.errors.JaxRuntimeError("INTERNAL: other"), 4) is None

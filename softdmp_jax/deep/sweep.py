@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -38,8 +37,9 @@ from softdmp_jax.deep.agent import (NO_TAIL, DeepHParams, hparams_for, make_trai
 from softdmp_jax.envs.base import Env
 from softdmp_jax.envs.maze_env import make_env
 from softdmp_jax.interrupts import StopAfterChunk
-from softdmp_jax.parallel import (DeviceMemoryError, batch_mesh, check_fits, compile_sharded,
-                                  lower_as_a_fresh_process, pad_batch, sharded, state_bytes)
+from softdmp_jax.parallel import (batch_mesh, check_fits, compile_sharded,
+                                  cuda_libraries_out_of_memory, lower_as_a_fresh_process,
+                                  pad_batch, sharded, state_bytes)
 from softdmp_jax.policies import is_maxpain
 from softdmp_jax.random import sweep_seed_keys
 from softdmp_jax.results import DIAG_FIELDS, EPISODE_FIELDS, PARAMS_PREFIX
@@ -278,18 +278,6 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
         f"({timing['agent_steps_per_s']:.0f} agent-steps/s, {timing['batched_step_ms']:.2f} "
         f"ms per batched step)")
   return _agent_arrays(state, n, labels), timing, interrupted
-
-
-def cuda_libraries_out_of_memory(error: Exception, agents: int) -> DeviceMemoryError | None:
-  """The error to raise instead of XLA's when a step could not start cuSolver (whose handle
-  lives outside JAX's share of the GPU, so JAX's own memory checks pass), else None."""
-  if "gpusolverDnCreate" not in str(error):
-    return None
-  share = os.environ.get("XLA_PYTHON_CLIENT_MEM_FRACTION", "0.75")
-  return DeviceMemoryError(
-      f"cuSolver could not start beside {agents} agents' state: JAX holds {share} of the GPU "
-      "and the CUDA libraries need more of the rest; run again with "
-      "XLA_PYTHON_CLIENT_MEM_FRACTION=0.90 (--resume continues from the newest checkpoint)")
 
 
 def _load_shards(work: ResultsFolder, count) -> tuple[dict, dict]:

@@ -221,7 +221,7 @@ def layout_grid_maze(name_or_path: str | os.PathLike, bump_reward: float = -0.1,
   three_room.txt; envs.layout): one state per free cell `cell` metres across, the cells
   outside the maze (' ') counted as wall. Exact QVI on it asks what a backup's fixed point
   does on the maze the deep agents learn, without sensing, function approximation or
-  physics (docs/reproduction.md, "Exact QVI on the mazes' own cell grids").
+  physics (docs/tabular.md, "Exact QVI on the robot mazes' cell grids").
 
   Args:
     name_or_path: a robot maze's name in mazes/ or a layout file (envs.layout.load_layout).

@@ -180,7 +180,7 @@ def greedy_steps_to_goal(mdp: TabularMDP, q: jax.Array, max_steps: int) -> jax.A
   (`learning.behaviour`) of [softDMP] Section IV.B's behaviour policy, for SQL at eta = 0 as
   in Section V.B. The mean operator's Q*_0 is the uniform walk's value, and acting greedily
   on it is one policy improvement over that walk, which can stop in open space away from the
-  goal (docs/reproduction.md, "Exact QVI on the mazes' own cell grids"). Ties go to the
+  goal (docs/tabular.md, "Exact QVI on the robot mazes' cell grids"). Ties go to the
   first action, as `jnp.argmax` breaks them. Pure and jit-able; vmap over `q`.
 
   Args:

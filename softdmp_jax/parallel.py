@@ -36,9 +36,10 @@ def use_all_cpu_cores(n: int | None = None) -> None:
 # A GPU's share JAX may take (its own default is 0.75). The many-agent programs hold most
 # of their memory in replay buffers and camera frames that live for the whole run, so the
 # default leaves a quarter of an 80 GB card idle while a 255-agent step needs more than
-# 60 GB. 0.95 leaves room for the CUDA libraries' workspaces (cuBLAS, cuDNN) up to 136 agents
-# x 64 robots; at 204 it leaves cuSolver too little (cuda_libraries_out_of_memory).
-GPU_MEMORY_FRACTION = "0.95"
+# 60 GB. 0.90 leaves room for the CUDA libraries' workspaces (cuBLAS, cuDNN, cuSolver) at
+# every size measured, to 204 agents x 64 robots, where 0.95 leaves cuSolver too little
+# (cuda_libraries_out_of_memory), and still serves the 255-agent step (docs/performance.md).
+GPU_MEMORY_FRACTION = "0.90"
 JAX_MEMORY_FRACTION = "0.75"  # JAX's own default, where neither variable is set
 
 

@@ -4,7 +4,7 @@ import pytest
 
 from softdmp_jax.config import SWEEP_DIR, load_spec
 from softdmp_jax.deep.sweep import grid_state_bytes
-from softdmp_jax.parallel import H100_BYTES, STATE_SHARE, fits_h100
+from softdmp_jax.parallel import GPU_MEMORY_FRACTION, H100_BYTES, STATE_SHARE, fits_h100
 from softdmp_jax.sweeps import prepare
 
 SWEEPS = sorted(p.relative_to(SWEEP_DIR).with_suffix("").as_posix()
@@ -25,4 +25,5 @@ def test_every_shipped_maze_sweep_fits_an_h100():
   assert not too_big, too_big
   # the check can fail: 30 times the U-maze grid's agents do not fit
   assert not fits_h100(30 * sizes["umaze"])
-  assert fits_h100(int(STATE_SHARE * 0.95 * H100_BYTES)) and not fits_h100(H100_BYTES)
+  share = float(GPU_MEMORY_FRACTION)
+  assert fits_h100(int(STATE_SHARE * share * H100_BYTES)) and not fits_h100(H100_BYTES)

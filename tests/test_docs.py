@@ -86,3 +86,84 @@ def test_results_holds_only_the_listed_folders_and_stays_small():
   assert listed - present == set(), "listed folders that are not there"
   size = sum(p.stat().st_size for p in results.rglob("*") if p.is_file())
   assert size < 60e6, f"docs/results/ holds {size / 1e6:.1f} MB"
+
+
+
+_NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
+
+
+def _report_labels(label: str) -> list[str]:
+  """The folder labels a report row names: "SQL 1e4 / 1e3 / 100" is three SQL rows and
+  "softDMP-one (1e4, -1e4) / (1e3, -1e3)" two softDMP-one rows."""
+  eta = lambda x: f"{float(x):g}" if abs(float(x)) < 1e4 else str(int(float(x)))
+  if label in ("DQN", "DMP"):
+    return [label]
+  if label.startswith("SQL "):
+    return [f"sql eta={eta(e)}" for e in label[4:].split(" / ")]
+  method, pairs = label.split(" ", 1)
+  method = {"softDMP-one": "softdmp_one", "softDMP-sep": "softdmp_sep"}[method]
+  return [f"{method} eta=({eta(a)}, {eta(b)})"
+          for a, b in re.findall(r"\(([-\de.]+), ([-\de.]+)\)", pairs)]
+
+
+def _agrees(quoted: str, value: str) -> bool:
+  """A number the report quotes, rounded to its own digits, is the folder's value."""
+  digits = len(quoted.split(".")[1]) if "." in quoted else 0
+  return abs(float(quoted) - float(value)) <= 0.5 * 10**-digits + 1e-9
+
+
+def _check_report_table(header: str, columns: list, table) -> int:
+  """The report's table under `header` against `table(folder)`: `columns` maps each of its
+  columns to (folder, the folder table's columns it quotes, ", " between them). A row of one
+  configuration quotes every number of those cells; a row of several ("a / b / c") the first
+  number of each configuration's cell. Returns how many quotes agree."""
+  cells = lambda line: [c.strip().replace("**", "") for c in line.strip().strip("|").split(" | ")]
+  lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
+  top = next(i for i, line in enumerate(lines) if line.startswith(header))
+  rows = []
+  for line in lines[top + 2:]:
+    if not line.startswith("| "):
+      break
+    rows.append(cells(line))
+  tables = {folder: {r[0]: r for r in map(cells, table(ROOT / "docs" / "results" / folder)
+                                          .splitlines()[2:])}
+            for folder in {f for f, _ in columns}}
+  checked = 0
+  for row in rows:
+    labels = _report_labels(row[0])
+    assert len(row) == len(columns) + 1, row
+    for doc_cell, (folder, quoted_columns) in zip(row[1:], columns):
+      parts = doc_cell.split(", ") if len(quoted_columns) > 1 else [doc_cell]
+      assert len(parts) == len(quoted_columns), (row[0], doc_cell)
+      for part, c in zip(parts, quoted_columns):
+        values = [tables[folder][label][c] for label in labels]
+        if part == "-":
+          assert not any(values), (folder, row[0], values)
+          continue
+        if len(labels) > 1:
+          pairs = [(_NUMBER.findall(q)[:1], _NUMBER.findall(v)[:1])
+                   for q, v in zip(part.split(" / "), values, strict=True)]
+        else:
+          pairs = [(_NUMBER.findall(part), _NUMBER.findall(values[0]))]
+        for quoted, value in pairs:
+          assert len(quoted) == len(value) > 0, (folder, row[0], part, values)
+          assert all(map(_agrees, quoted, value)), (folder, row[0], part, values)
+          checked += len(quoted)
+  return checked
+
+
+def test_the_reports_paper_task_tables_are_the_folders():
+  """docs/reproduction.md's paper's-task tables (configurations and mechanism, with several
+  configurations to a row) quote `softdmp table`'s cells of the three grids, rounded as
+  printed, so a redrawn folder cannot leave the report with other numbers."""
+  from softdmp_jax.analysis.tables import configuration_table, mechanism_table
+
+  mazes = ("fig7_paper_umaze", "fig7_paper_tmaze", "fig7_paper_three_room")
+  per_configuration = [(m, [c]) for m in mazes for c in (1, 2, 3)]
+  assert _check_report_table("| configuration | U-maze success | steps | collisions | T-maze "
+                             "success | steps | collisions | three-room", per_configuration,
+                             configuration_table) > 150
+  mechanism = [(mazes[0], [2]), (mazes[0], [3, 4]), (mazes[0], [6]), (mazes[1], [2]),
+               (mazes[1], [3, 4]), (mazes[2], [2]), (mazes[2], [3, 4])]
+  header = "| configuration | U-maze: from pi+ (seeds' range) | V+/\\|V-\\| free, contact | to Q-"
+  assert _check_report_table(header, mechanism, mechanism_table) > 100

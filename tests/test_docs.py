@@ -113,13 +113,13 @@ def _agrees(quoted: str, value: str) -> bool:
 
 
 def _check_report_table(header: str, columns: list, table) -> int:
-  """The report's table under `header` against `table(folder)`: `columns` maps each of its
-  columns to (folder, the folder table's columns it quotes, ", " between them). A row of one
+  """The report's table whose header line is `header` against `table(folder)`: `columns` maps
+  each of its columns to (folder, the folder table's columns it quotes, ", " between them). A row of one
   configuration quotes every number of those cells; a row of several ("a / b / c") the first
   number of each configuration's cell. Returns how many quotes agree."""
   cells = lambda line: [c.strip().replace("**", "") for c in line.strip().strip("|").split(" | ")]
   lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
-  top = next(i for i, line in enumerate(lines) if line.startswith(header))
+  top = lines.index(header)
   rows = []
   for line in lines[top + 2:]:
     if not line.startswith("| "):
@@ -152,18 +152,25 @@ def _check_report_table(header: str, columns: list, table) -> int:
   return checked
 
 
-def test_the_reports_paper_task_tables_are_the_folders():
-  """docs/reproduction.md's paper's-task tables (configurations and mechanism, with several
-  configurations to a row) quote `softdmp table`'s cells of the three grids, rounded as
-  printed, so a redrawn folder cannot leave the report with other numbers."""
+def test_the_reports_configuration_tables_are_the_folders():
+  """docs/reproduction.md's tables of the pre-registered grids (configurations and, at the
+  paper's task, mechanism; rows may name several configurations) quote `softdmp table`'s
+  cells, rounded as printed, so a redrawn folder cannot leave the report with other numbers."""
   from softdmp_jax.analysis.tables import configuration_table, mechanism_table
 
+  per_maze = lambda *mazes: [(m, [c]) for m in mazes for c in (1, 2, 3)]
+  fast = ("| configuration | U-maze success | steps | collisions | T-maze success | steps | "
+          "collisions |")
+  assert _check_report_table(fast, per_maze("fig7_fast_umaze", "fig7_fast_tmaze"),
+                             configuration_table) > 80
+  assert _check_report_table("| configuration | success | steps | collisions |",
+                             per_maze("fig7_fast_three_room"), configuration_table) > 20
   mazes = ("fig7_paper_umaze", "fig7_paper_tmaze", "fig7_paper_three_room")
-  per_configuration = [(m, [c]) for m in mazes for c in (1, 2, 3)]
-  assert _check_report_table("| configuration | U-maze success | steps | collisions | T-maze "
-                             "success | steps | collisions | three-room", per_configuration,
-                             configuration_table) > 150
+  assert _check_report_table(fast + " three-room success | steps | collisions |",
+                             per_maze(*mazes), configuration_table) > 150
   mechanism = [(mazes[0], [2]), (mazes[0], [3, 4]), (mazes[0], [6]), (mazes[1], [2]),
                (mazes[1], [3, 4]), (mazes[2], [2]), (mazes[2], [3, 4])]
-  header = "| configuration | U-maze: from pi+ (seeds' range) | V+/\\|V-\\| free, contact | to Q-"
+  header = ("| configuration | U-maze: from pi+ (seeds' range) | V+/\\|V-\\| free, contact | "
+            "to Q-'s buffer | T-maze: from pi+ | V+/\\|V-\\| free, contact | three-room: from "
+            "pi+ | V+/\\|V-\\| free, contact |")
   assert _check_report_table(header, mechanism, mechanism_table) > 100

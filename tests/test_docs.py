@@ -114,9 +114,9 @@ def _agrees(quoted: str, value: str) -> bool:
 
 def _check_report_table(header: str, columns: list, table) -> int:
   """The report's table whose header line is `header` against `table(folder)`: `columns` maps
-  each of its columns to (folder, the folder table's columns it quotes, ", " between them). A row of one
-  configuration quotes every number of those cells; a row of several ("a / b / c") the first
-  number of each configuration's cell. Returns how many quotes agree."""
+  each of its columns to (folder, the folder table's columns it quotes, ", " between them). A
+  row of one configuration quotes every number of those cells; a row of several ("a / b / c")
+  the first number of each configuration's cell. Returns how many quotes agree."""
   cells = lambda line: [c.strip().replace("**", "") for c in line.strip().strip("|").split(" | ")]
   lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
   top = lines.index(header)

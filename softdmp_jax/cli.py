@@ -123,10 +123,14 @@ def _cmd_redraw(args) -> int:
 
 
 def _cmd_table(args) -> int:
-  from softdmp_jax.analysis.tables import TableError, tables
+  from softdmp_jax.analysis.tables import TableError, paired_table, tables
 
   try:
-    text = tables(args.folder)
+    if args.command == "compare":
+      methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
+      text = paired_table(*args.folder, methods)
+    else:
+      text = tables(args.folder)
   except TableError as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
@@ -361,6 +365,17 @@ def build_parser() -> argparse.ArgumentParser:
                       "(claims.csv)")
   sp.add_argument("folder", nargs="+", help="results folders of maze sweeps (results/umaze)")
   sp.add_argument("--out", default=None, help="write the tables to this file (default: print)")
+  sp.set_defaults(fn=_cmd_table)
+
+  sp = sub.add_parser("compare", help="two finished maze sweeps of one root seed, paired by "
+                      "seed: per configuration both ran, the difference of its agents' "
+                      "success, steps and collisions, with intervals and Holm's p-values")
+  sp.add_argument("folder", nargs=2, metavar=("A", "B"),
+                  help="results folders (A - B is reported)")
+  sp.add_argument("--methods", metavar="M[,M...]",
+                  help="compare only these methods' configurations (dqn,sql); Holm's "
+                  "correction runs over the configurations compared")
+  sp.add_argument("--out", default=None, help="write the table to this file (default: print)")
   sp.set_defaults(fn=_cmd_table)
 
   sp = sub.add_parser("merge", help="one results folder from finished maze sweeps: each "

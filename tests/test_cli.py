@@ -413,6 +413,48 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
   assert "summary.csv is not that of agents.partial.npz" in capsys.readouterr().err
 
 
+def test_compare_pairs_two_sweeps_by_seed(tmaze_sweep, tmp_path, capsys):
+  """`softdmp compare A B` gives, per configuration both ran, the mean per-seed difference
+  A - B of the agents' own-last-quarter metrics with scipy's paired t interval and p-value,
+  Holm's correction over the configurations compared (`--methods`), and refuses folders of
+  different root seeds, whose seeds are not paired."""
+  from scipy import stats as st
+
+  a, b = tmp_path / "a", tmp_path / "b"
+  shutil.copytree(tmaze_sweep, a)
+  shutil.copytree(tmaze_sweep, b)
+  seeds = list(csv.DictReader(open(b / "seeds.csv")))
+  mine = [r for r in seeds if r["label"] == "DQN"]
+  for j, r in enumerate(mine):  # B's DQN agents: a known, uneven shift of their success
+    r["success_own_last_quarter"] = str(float(r["success_own_last_quarter"]) - 0.1 - 0.05 * j)
+  results.save_csv(b / "seeds.csv", seeds)
+  out = tmp_path / "c.md"
+  assert cli.main(["compare", str(a), str(b), "--methods", "dqn,sql", "--out", str(out)]) == 0
+  rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ")
+          for line in out.read_text().splitlines() if line.startswith("| ") and "---" not in line}
+  assert set(rows) - {"configuration"} == {r["label"] for r in seeds
+                                           if r["method"] in ("dqn", "sql")}
+  x = [float(r["success_own_last_quarter"]) for r in csv.DictReader(open(a / "seeds.csv"))
+       if r["label"] == "DQN"]
+  y = [float(r["success_own_last_quarter"]) for r in mine]
+  ref = st.ttest_rel(x, y)
+  ci = ref.confidence_interval(0.95)
+  diff = np.mean(x) - np.mean(y)
+  compared = len(rows) - 1  # DQN and the five SQL rows; the others' differences are 0, p 1
+  p_holm = min(1.0, compared * ref.pvalue)  # Holm: the smallest of m p-values times m
+  assert rows["DQN"][1] == str(len(mine)) and abs(diff - 0.2) < 1e-9
+  assert rows["DQN"][2] == (f"{diff:+.2f} [{ci.low:+.2f}, {ci.high:+.2f}] (p {ref.pvalue:.3f}, "
+                            f"Holm {p_holm:.3f})")
+  assert rows["sql eta=0"][2] == "+0.00 [+0.00, +0.00] (p 1.000, Holm 1.000)"
+  cfg = json.loads((b / "config.json").read_text())
+  cfg["learning"]["seed"] += 1
+  (b / "config.json").write_text(json.dumps(cfg))
+  assert cli.main(["compare", str(a), str(b)]) == 2
+  assert "are not paired" in capsys.readouterr().err
+  assert cli.main(["compare", str(a), str(a), "--methods", "dqm"]) == 2
+  assert "unknown method 'dqm'" in capsys.readouterr().err
+
+
 def test_mechanism_table_reads_each_maxpain_configurations_seeds(tmaze_sweep, tmp_path):
   """The mechanism table has one row per MaxPain configuration, none for SQL or DQN, with
   its seeds' mean and range of the share acting from pi+, the mean per-seed V+ / |V-|

@@ -6,10 +6,12 @@ FOLDER...` prints them."""
 from __future__ import annotations
 
 import csv
+import json
 import pathlib
 
 import numpy as np
 
+from softdmp_jax.analysis import stats
 from softdmp_jax.analysis.claims import CLAIM_NAMES
 
 # summary.csv's columns that the configuration table reads (summaries.summarize writes them)
@@ -176,6 +178,70 @@ def verdict_table(folders) -> str:
     lines.append(f"| {c}. {name} | " if name else f"| {c} | ")
     lines[-1] += " | ".join(cells) + " |"
   return "\n".join(lines)
+
+
+# seeds.csv's per-agent metrics that paired_table compares, with their table names and digits
+PAIRED_METRICS = (("success", "success_own_last_quarter", 2),
+                  ("steps", "step_length_own_last_quarter", 1),
+                  ("collisions", "collisions_own_last_quarter", 1))
+
+
+def _root_seed(folder: pathlib.Path):
+  path = folder / "config.json"
+  if not path.is_file():
+    raise TableError(f"{folder}: no config.json (a finished maze sweep writes one)")
+  return json.loads(path.read_text())["learning"]["seed"]
+
+
+def paired_table(a, b, methods=None) -> str:
+  """Each configuration (by label; of `methods` only, if given) that the sweeps in folders `a`
+  and `b` both ran, paired by
+  seed: per metric the mean over their common seeds of a's agent minus b's, its 95% paired t
+  interval and p-value (`stats.difference`), and Holm's correction over the configurations
+  within the metric. Each agent's own last quarter of episodes. Pairing needs one root seed
+  (`learning.seed`): seed j of both then starts from the same key (networks, exploration), so
+  the difference is that of the settings the folders differ in."""
+  from softdmp_jax.policies import REGISTRY
+
+  unknown = [m for m in methods or () if m not in REGISTRY]
+  if unknown:
+    raise TableError(f"--methods: unknown method {unknown[0]!r}; choose from {list(REGISTRY)}")
+  a, b = pathlib.Path(a), pathlib.Path(b)
+  if _root_seed(a) != _root_seed(b):
+    raise TableError(f"{a} and {b} ran from root seeds {_root_seed(a)} and {_root_seed(b)}: "
+                     "their seeds are not paired")
+  columns = ("label", "method", "seed", *(c for _, c, _ in PAIRED_METRICS))
+  per_seed = []
+  for folder in (a, b):
+    _check_current(folder, _rows(folder, "summary.csv", SUMMARY_COLUMNS))
+    agents = {}
+    for r in _rows(folder, "seeds.csv", columns):
+      if not methods or r["method"] in methods:
+        agents.setdefault(r["label"], {})[int(r["seed"])] = r
+    per_seed.append(agents)
+  labels = [x for x in per_seed[0] if x in per_seed[1]]
+  if not labels:
+    raise TableError(f"{a} and {b} share no configuration (label)"
+                     + (f" of {', '.join(methods)}" if methods else ""))
+  seeds = {x: sorted(set(per_seed[0][x]) & set(per_seed[1][x])) for x in labels}
+  diffs = {name: [stats.difference(*([float(agents[x][j][column]) for j in seeds[x]]
+                                     for agents in per_seed), paired=True)
+                  for x in labels]
+           for name, column, _ in PAIRED_METRICS}
+  adjusted = {name: stats.holm([d["p"] for d in diffs[name]]) for name in diffs}
+  lines = [f"A = {a}, B = {b}; A - B over the seeds both ran [95% paired t interval] (p, "
+           "Holm's p over the configurations)", "",
+           "| configuration | seeds | " + " | ".join(n for n, _, _ in PAIRED_METRICS) + " |",
+           "|---|---|" + "---|" * len(PAIRED_METRICS)]
+  for i, x in enumerate(labels):
+    cells = []
+    for name, _, digits in PAIRED_METRICS:
+      d, ph = diffs[name][i], adjusted[name][i]
+      cells.append("-" if not np.isfinite(d["p"]) else
+                   f"{d['difference']:+.{digits}f} [{d['low']:+.{digits}f}, "
+                   f"{d['high']:+.{digits}f}] (p {d['p']:.3f}, Holm {ph:.3f})")
+    lines.append(f"| {x} | {len(seeds[x])} | " + " | ".join(cells) + " |")
+  return "\n".join(lines) + "\n"
 
 
 def tables(folders) -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import pathlib
+import zipfile
 
 import jax
 import jax.numpy as jnp
@@ -92,6 +93,23 @@ def _check_layout(folder, saved: dict, like_stored: dict) -> None:
     raise CheckpointError(f"{folder}: the checkpoint does not fit this program's state ({why}; "
                           "saved by another version of softdmp-jax?); rerun without --resume "
                           "to start over")
+
+
+def _npz_layout(path: pathlib.Path) -> dict:
+  """{name: (shape, dtype)} of an .npz's arrays from their .npy headers, without reading
+  the data (a grid's checkpoint is tens of GB)."""
+  layout = {}
+  with zipfile.ZipFile(path) as z:
+    for name in z.namelist():
+      if not name.endswith(".npy"):
+        continue
+      with z.open(name) as fp:
+        version = np.lib.format.read_magic(fp)
+        read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                else np.lib.format.read_array_header_2_0)
+        shape, _, dtype = read(fp)
+      layout[name[:-4]] = (shape, dtype)
+  return layout
 
 
 # [learning] keys a chunk does not depend on: a run's length (so that a larger n_steps
@@ -205,9 +223,9 @@ class SweepCheckpoints:
     like_stored = {k: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding)
                    for k, x in _to_storable(like).items()}
     if self._own_files:
+      _check_layout(self.folder, _npz_layout(self._npz(step)), like_stored)
+      template = _template(like, donate)
       with np.load(self._npz(step)) as f:
-        _check_layout(self.folder, {k: (f[k].shape, f[k].dtype) for k in f.files}, like_stored)
-        template = _template(like, donate)
         stored = {k: jax.device_put(f[k], like_stored[k].sharding) for k in f.files}
     else:
       meta = self.manager.item_metadata(step)

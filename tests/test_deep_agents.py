@@ -735,12 +735,16 @@ def test_resume_into_another_state_layout_is_refused_by_name(tmp_path):
   assert step == 1 and back["replay"].shape == (2, 5, 3)
 
 
-def test_donating_restore_frees_the_template_only_once_the_layout_matches(tmp_path):
+@pytest.mark.parametrize("own_files", [False, True], ids=["orbax", "per-process npz"])
+def test_donating_restore_frees_the_template_only_once_the_layout_matches(tmp_path, own_files,
+                                                                          monkeypatch):
   """restore(like, donate=True) deletes like's buffers (a resume holds one state at its peak)
   and returns the saved values, typed PRNG keys and empty arrays included; a refused layout
-  leaves like usable."""
+  leaves like usable. Both storages: orbax's, and the .npz per process of a multi-process run
+  (its layout read from the .npy headers alone)."""
   from softdmp_jax.checkpoint import CheckpointError, SweepCheckpoints
 
+  monkeypatch.setattr(SweepCheckpoints, "_own_files", property(lambda self: own_files))
   cfg = {"learning": {"seeds": 2}}
   saved = {"key": jax.random.split(jax.random.key(3), 2), "x": jnp.arange(6.0).reshape(2, 3),
            "empty": jnp.zeros((2, 0))}

@@ -60,12 +60,12 @@ def _cmd_keys(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-  from softdmp_jax.config import ConfigError, load_spec
+  from softdmp_jax.config import ConfigError, load_spec, parse_methods
   from softdmp_jax.envs.layout import LayoutError
   from softdmp_jax.tabular.mdp import MazeFormatError
 
   try:  # prepare: every config and input checked, before anything compiles
-    methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
+    methods = parse_methods(args.methods)
     specs = [load_spec(c, args.set or [], methods) for c in args.config]
     from softdmp_jax.sweeps import prepare
 
@@ -124,14 +124,14 @@ def _cmd_redraw(args) -> int:
 
 def _cmd_table(args) -> int:
   from softdmp_jax.analysis.tables import TableError, paired_table, tables
+  from softdmp_jax.config import ConfigError, parse_methods
 
   try:
     if args.command == "compare":
-      methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
-      text = paired_table(*args.folder, methods)
+      text = paired_table(*args.folder, parse_methods(args.methods))
     else:
       text = tables(args.folder)
-  except TableError as err:
+  except (TableError, ConfigError) as err:
     print(f"softdmp: {err}", file=sys.stderr)
     return 2
   if args.out:

@@ -357,11 +357,25 @@ def _read_extended(path: pathlib.Path, seen: tuple) -> dict:
   return base
 
 
-def _select_runs(where: str, runs, methods: list[str]) -> list:
+def check_methods(methods: list[str]) -> None:
+  """ConfigError naming the first of `methods` that is not a method."""
   unknown = sorted(set(methods) - set(METHODS))
   if unknown:
     raise ConfigError(f"--methods: unknown method {unknown[0]!r}; choose from "
                       f"{', '.join(METHODS)}")
+
+
+def parse_methods(text: str | None) -> list[str] | None:
+  """The CLI's --methods (comma-separated), checked; None where it is not given."""
+  if not text:
+    return None
+  methods = [m.strip() for m in text.split(",")]
+  check_methods(methods)
+  return methods
+
+
+def _select_runs(where: str, runs, methods: list[str]) -> list:
+  check_methods(methods)
   kept = [r for r in runs if isinstance(r, dict) and r.get("method") in methods]
   if not kept:
     raise ConfigError(f"{where}: no [[run]] of the methods {', '.join(methods)}")

@@ -195,21 +195,16 @@ def _root_seed(folder: pathlib.Path):
 
 def paired_table(a, b, methods=None) -> str:
   """Each configuration (by label; of `methods` only, if given) that the sweeps in folders `a`
-  and `b` both ran, paired by
-  seed: per metric the mean over their common seeds of a's agent minus b's, its 95% paired t
-  interval and p-value (`stats.difference`), and Holm's correction over the configurations
-  within the metric. Each agent's own last quarter of episodes. Pairing needs one root seed
-  (`learning.seed`): seed j of both then starts from the same key (networks, exploration), so
-  the difference is that of the settings the folders differ in."""
-  from softdmp_jax.policies import REGISTRY
-
-  unknown = [m for m in methods or () if m not in REGISTRY]
-  if unknown:
-    raise TableError(f"--methods: unknown method {unknown[0]!r}; choose from {list(REGISTRY)}")
+  and `b` both ran, paired by seed: per metric the mean over their common seeds of a's agent
+  minus b's, its 95% paired t interval and p-value (`stats.difference`), and Holm's correction
+  over the configurations within the metric. Each agent's own last quarter of episodes.
+  Pairing needs one root seed (`learning.seed`): seed j of both then starts from the same key
+  (networks, exploration), so the difference is that of the settings the folders differ in."""
   a, b = pathlib.Path(a), pathlib.Path(b)
-  if _root_seed(a) != _root_seed(b):
-    raise TableError(f"{a} and {b} ran from root seeds {_root_seed(a)} and {_root_seed(b)}: "
-                     "their seeds are not paired")
+  root_a, root_b = _root_seed(a), _root_seed(b)
+  if root_a != root_b:
+    raise TableError(f"{a} and {b} ran from root seeds {root_a} and {root_b}: their seeds "
+                     "are not paired")
   columns = ("label", "method", "seed", *(c for _, c, _ in PAIRED_METRICS))
   per_seed = []
   for folder in (a, b):

@@ -1,6 +1,6 @@
 """The docs' relative links and images name files that exist, so a renamed or pruned results
-folder cannot leave the report pointing at nothing, the report's mechanism table is that of
-the folders it reads, and docs/results/ holds the folders its README lists and no others."""
+folder cannot leave the report pointing at nothing, the report's tables and verdicts are those
+of the folders it reads, and docs/results/ holds the folders its README lists and no others."""
 import pathlib
 import re
 
@@ -174,3 +174,73 @@ def test_the_reports_configuration_tables_are_the_folders():
             "to Q-'s buffer | T-maze: from pi+ | V+/\\|V-\\| free, contact | three-room: from "
             "pi+ | V+/\\|V-\\| free, contact |")
   assert _check_report_table(header, mechanism, mechanism_table) > 100
+
+
+_VERDICT = "(supported|contradicted|inconclusive|mixed|no data)"
+_METHODS = {"SQL": "sql", "softDMP-one": "softdmp_one", "softDMP-sep": "softdmp_sep"}
+
+
+def _folder_verdicts(folder: str) -> dict:
+  """claims.csv's VERDICT rows: (claim, method or None) -> (outcome, final or provisional)."""
+  import csv
+  verdicts = {}
+  with open(ROOT / "docs" / "results" / folder / "claims.csv", newline="") as f:
+    for row in csv.DictReader(f):
+      if row["comparison"] == "VERDICT":
+        method = row["a"].split(" ")[0] if row["claim"] == "3" else None
+        verdicts[row["claim"], method] = (row["outcome"], row["evidence"].split(":")[0])
+  return verdicts
+
+
+def _cell_verdicts(claim: str, cell: str) -> dict:
+  """The verdict words of one cell of a report's claim x maze table: its first word, or for
+  claim 3 the word after each method name ("softDMP-one and softDMP-sep contradicted")."""
+  if claim != "3":
+    return {(claim, None): re.match(_VERDICT, cell).group(1)}
+  found = re.match(_VERDICT + " for all three", cell)
+  if found:
+    return {(claim, m): found.group(1) for m in _METHODS.values()}
+  names = "|".join(_METHODS)
+  out = {}
+  for group, word in re.findall(rf"((?:{names})(?: and (?:{names}))*) {_VERDICT}", cell):
+    for name in group.split(" and "):
+      assert (claim, _METHODS[name]) not in out, cell
+      out[claim, _METHODS[name]] = word
+  return out
+
+
+def test_the_reports_verdicts_are_the_folders():
+  """Every verdict word of the report's claim x maze tables, and its "final" or "provisional",
+  is that of the folder's claims.csv, so a reanalysed folder cannot leave the report with
+  another verdict."""
+  lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
+  tables = {"| claim | U-maze, fast task | T-maze, fast task |":
+            [("fig7_fast_umaze", "final"), ("fig7_fast_tmaze", "final")],
+            "| claim | U-maze | T-maze | three-room |":
+            [("fig7_paper_umaze", "provisional"), ("fig7_paper_tmaze", "final"),
+             ("fig7_paper_three_room", "provisional")]}
+  checked = 0
+  for header, columns in tables.items():
+    top = lines.index(header)
+    rows = [line.strip("|").split(" | ") for line in lines[top + 2:top + 6]]
+    assert [r[0].strip()[:2] for r in rows] == ["1.", "2.", "3.", "4."], header
+    for folder, evidence in columns:
+      assert len(_folder_verdicts(folder)) == 6, folder
+    for row in rows:
+      claim = row[0].strip()[0]
+      for cell, (folder, evidence) in zip(row[1:], columns, strict=True):
+        quoted = _cell_verdicts(claim, cell.strip())
+        assert quoted, (folder, claim, cell)
+        for key, word in quoted.items():
+          assert _folder_verdicts(folder)[key] == (word, evidence), (folder, key, cell[:80])
+          checked += 1
+  assert checked == 30
+  # the fast three-room maze's verdicts are prose: "claim 1 **mixed, final**"
+  text = " ".join(lines)
+  start = text.index("**The three-room maze, fast task")
+  prose = text[start:text.index("No MaxPain agent learns this maze", start)]
+  three_room = _folder_verdicts("fig7_fast_three_room")
+  said = re.findall(rf"[Cc]laim (\d)( for SQL)? \*\*{_VERDICT}, (final|provisional)\*\*", prose)
+  assert len(said) == 3
+  for claim, for_sql, word, evidence in said:
+    assert three_room[claim, "sql" if for_sql else None] == (word, evidence), claim

@@ -1,6 +1,7 @@
 """The docs' relative links and images name files that exist, so a renamed or pruned results
 folder cannot leave the report pointing at nothing, the report's tables and verdicts are those
 of the folders it reads, and docs/results/ holds the folders its README lists and no others."""
+import csv
 import pathlib
 import re
 
@@ -182,7 +183,6 @@ _METHODS = {"SQL": "sql", "softDMP-one": "softdmp_one", "softDMP-sep": "softdmp_
 
 def _folder_verdicts(folder: str) -> dict:
   """claims.csv's VERDICT rows: (claim, method or None) -> (outcome, final or provisional)."""
-  import csv
   verdicts = {}
   with open(ROOT / "docs" / "results" / folder / "claims.csv", newline="") as f:
     for row in csv.DictReader(f):
@@ -209,17 +209,34 @@ def _cell_verdicts(claim: str, cell: str) -> dict:
   return out
 
 
+def _quoted_differences(text: str, folder: str) -> int:
+  """Every "difference [low, high]" that `text` quotes is a comparison of the folder's
+  claims.csv, rounded as quoted, as written or as its magnitude ("shorter by 26.8 [10.3,
+  43.4]" quotes -26.8 [-43.4, -10.3]). Returns how many it checked."""
+  with open(ROOT / "docs" / "results" / folder / "claims.csv", newline="") as f:
+    rows = [(float(r["difference"]), *map(float, _NUMBER.findall(r["ci95"])))
+            for r in csv.DictReader(f) if r["ci95"]]
+  quotes = re.findall(r"([+-]?\d[\d.]*) \[([+-]?[\d.]+), ([+-]?[\d.]+)\]", text)
+  for quote in quotes:
+    quote = tuple(q.lstrip("+") for q in quote)
+    negate = lambda q: q[1:] if q.startswith("-") else "-" + q
+    flipped = tuple(map(negate, (quote[0], quote[2], quote[1])))
+    assert any(all(map(_agrees, q, map(str, row))) for row in rows for q in (quote, flipped)), \
+        (folder, quote)
+  return len(quotes)
+
+
 def test_the_reports_verdicts_are_the_folders():
   """Every verdict word of the report's claim x maze tables, and its "final" or "provisional",
-  is that of the folder's claims.csv, so a reanalysed folder cannot leave the report with
-  another verdict."""
+  is that of the folder's claims.csv, and so is every paired difference they quote, so a
+  reanalysed folder cannot leave the report with another verdict."""
   lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
   tables = {"| claim | U-maze, fast task | T-maze, fast task |":
             [("fig7_fast_umaze", "final"), ("fig7_fast_tmaze", "final")],
             "| claim | U-maze | T-maze | three-room |":
             [("fig7_paper_umaze", "provisional"), ("fig7_paper_tmaze", "final"),
              ("fig7_paper_three_room", "provisional")]}
-  checked = 0
+  checked = differences = 0
   for header, columns in tables.items():
     top = lines.index(header)
     rows = [line.strip("|").split(" | ") for line in lines[top + 2:top + 6]]
@@ -234,13 +251,16 @@ def test_the_reports_verdicts_are_the_folders():
         for key, word in quoted.items():
           assert _folder_verdicts(folder)[key] == (word, evidence), (folder, key, cell[:80])
           checked += 1
+        differences += _quoted_differences(cell, folder)
   assert checked == 30
+  assert differences == 19
   # the fast three-room maze's verdicts are prose: "claim 1 **mixed, final**"
   text = " ".join(lines)
-  start = text.index("**The three-room maze, fast task")
+  start = text.index("Verdicts: claim 1", text.index("**The three-room maze, fast task"))
   prose = text[start:text.index("No MaxPain agent learns this maze", start)]
   three_room = _folder_verdicts("fig7_fast_three_room")
   said = re.findall(rf"[Cc]laim (\d)( for SQL)? \*\*{_VERDICT}, (final|provisional)\*\*", prose)
   assert len(said) == 3
   for claim, for_sql, word, evidence in said:
     assert three_room[claim, "sql" if for_sql else None] == (word, evidence), claim
+  assert _quoted_differences(prose, "fig7_fast_three_room") == 8

@@ -209,13 +209,18 @@ def _cell_verdicts(claim: str, cell: str) -> dict:
   return out
 
 
-def _quoted_differences(text: str, folder: str) -> int:
+def _quoted_statistics(text: str, folder: str) -> int:
   """Every "difference [low, high]" that `text` quotes is a comparison of the folder's
   claims.csv, rounded as quoted, as written or as its magnitude ("shorter by 26.8 [10.3,
-  43.4]" quotes -26.8 [-43.4, -10.3]). Returns how many it checked."""
+  43.4]" quotes -26.8 [-43.4, -10.3]), and every single "p 0.005" or "p_holm 0.053, 0.072" a
+  p-value of it. Returns how many differences it checked."""
   with open(ROOT / "docs" / "results" / folder / "claims.csv", newline="") as f:
-    rows = [(float(r["difference"]), *map(float, _NUMBER.findall(r["ci95"])))
-            for r in csv.DictReader(f) if r["ci95"]]
+    table = [r for r in csv.DictReader(f) if r["ci95"]]
+  rows = [(float(r["difference"]), *map(float, _NUMBER.findall(r["ci95"]))) for r in table]
+  for column, values in re.findall(r"\b(p|p_holm) (0\.\d+(?:, 0\.\d+)*)(?![\d-])", text):
+    for value in values.split(", "):
+      assert any(_agrees(value, r["p_value" if column == "p" else "p_holm"]) for r in table), \
+          (folder, column, value)
   quotes = re.findall(r"([+-]?\d[\d.]*) \[([+-]?[\d.]+), ([+-]?[\d.]+)\]", text)
   for quote in quotes:
     quote = tuple(q.lstrip("+") for q in quote)
@@ -251,7 +256,7 @@ def test_the_reports_verdicts_are_the_folders():
         for key, word in quoted.items():
           assert _folder_verdicts(folder)[key] == (word, evidence), (folder, key, cell[:80])
           checked += 1
-        differences += _quoted_differences(cell, folder)
+        differences += _quoted_statistics(cell, folder)
   assert checked == 30
   assert differences == 19
   # the fast three-room maze's verdicts are prose: "claim 1 **mixed, final**"
@@ -263,4 +268,4 @@ def test_the_reports_verdicts_are_the_folders():
   assert len(said) == 3
   for claim, for_sql, word, evidence in said:
     assert three_room[claim, "sql" if for_sql else None] == (word, evidence), claim
-  assert _quoted_differences(prose, "fig7_fast_three_room") == 8
+  assert _quoted_statistics(prose, "fig7_fast_three_room") == 8

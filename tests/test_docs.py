@@ -1,6 +1,7 @@
-"""The docs' relative links and images name files that exist, so a renamed or pruned results
-folder cannot leave the report pointing at nothing, the report's tables and verdicts are those
-of the folders it reads, and docs/results/ holds the folders its README lists and no others."""
+"""The docs' relative links, images and sweep configs name files that exist, so a renamed or
+pruned folder or config cannot leave them pointing at nothing, the report's tables and verdicts
+are those of the folders it reads, and docs/results/ holds the folders its README lists and no
+others."""
 import csv
 import pathlib
 import re
@@ -48,6 +49,29 @@ def test_the_reports_mechanism_table_is_the_folders():
       assert window == "last quarter"
       assert got[column:column + 4] == [plus, f"{free}, {contact}", walls, routed or "-"], \
           (folder, got[0])
+
+
+def test_every_config_the_docs_run_is_shipped():
+  """Each config that a `softdmp sweep NAME ...` or `softdmp bench agents --config NAME ...` of
+  the docs names is a file or a name under sweeps/, so a renamed config cannot leave a command
+  that stops at its first word."""
+  named = []
+  for md in _markdown_files():
+    for args in re.findall(r"softdmp (?:sweep|bench agents)\b([^`#\n]*)", md.read_text()):
+      words = args.split()
+      if "--config" in words:
+        words = words[words.index("--config") + 1:]
+      elif args.lstrip().startswith("agents"):
+        continue
+      for word in words:
+        if word.startswith("-"):
+          break
+        if word != "..." and not word.isupper() and "<" not in word and "*" not in word:
+          named.append((md.relative_to(ROOT), word))
+  missing = [(md, name) for md, name in named
+             if not (ROOT / name).exists() and not (ROOT / "sweeps" / f"{name}.toml").exists()]
+  assert len(named) > 40
+  assert not missing, missing
 
 
 MAZE_NAMES = ("three_room", "umaze", "tmaze")

@@ -416,14 +416,20 @@ def test_table_quotes_summary_and_claims(tmaze_sweep, tmp_path, capsys):
 def test_compare_pairs_two_sweeps_by_seed(tmaze_sweep, tmp_path, capsys):
   """`softdmp compare A B` gives, per configuration both ran, the mean per-seed difference
   A - B of the agents' own-last-quarter metrics with scipy's paired t interval and p-value,
-  Holm's correction over the configurations compared (`--methods`), and refuses folders of
-  different root seeds, whose seeds are not paired."""
+  Holm's correction over the configurations compared (`--methods`), flags each side's agents
+  at 0 success or with an untrained module, and refuses folders of different root seeds, whose
+  seeds are not paired."""
   from scipy import stats as st
 
   a, b = tmp_path / "a", tmp_path / "b"
   shutil.copytree(tmaze_sweep, a)
   shutil.copytree(tmaze_sweep, b)
-  seeds = list(csv.DictReader(open(b / "seeds.csv")))
+  for folder in (a, b):  # sql eta=0's seed 0 never reaches the goal on both sides
+    seeds = list(csv.DictReader(open(folder / "seeds.csv")))
+    sql0 = [r for r in seeds if r["label"] == "sql eta=0"]
+    sql0[0]["success_own_last_quarter"] = "0.0"
+    results.save_csv(folder / "seeds.csv", seeds)
+  sql0[1]["untrained_module"] = "True"  # and B's seed 1 has a module that never trained
   mine = [r for r in seeds if r["label"] == "DQN"]
   for j, r in enumerate(mine):  # B's DQN agents: a known, uneven shift of their success
     r["success_own_last_quarter"] = str(float(r["success_own_last_quarter"]) - 0.1 - 0.05 * j)
@@ -446,6 +452,9 @@ def test_compare_pairs_two_sweeps_by_seed(tmaze_sweep, tmp_path, capsys):
   assert rows["DQN"][2] == (f"{diff:+.2f} [{ci.low:+.2f}, {ci.high:+.2f}] (p {ref.pvalue:.3f}, "
                             f"Holm {p_holm:.3f})")
   assert rows["sql eta=0"][2] == "+0.00 [+0.00, +0.00] (p 1.000, Holm 1.000)"
+  zero = sum(float(r["success_own_last_quarter"]) == 0 for r in sql0)
+  assert rows["sql eta=0"][-1] == (f"A: {zero} at 0 success; B: {zero} at 0 success, "
+                                   "1 untrained |")
   cfg = json.loads((b / "config.json").read_text())
   cfg["learning"]["seed"] += 1
   (b / "config.json").write_text(json.dumps(cfg))

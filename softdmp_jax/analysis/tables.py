@@ -199,13 +199,16 @@ def paired_table(a, b, methods=None) -> str:
   minus b's, its 95% paired t interval and p-value (`stats.difference`), and Holm's correction
   over the configurations within the metric. Each agent's own last quarter of episodes.
   Pairing needs one root seed (`learning.seed`): seed j of both then starts from the same key
-  (networks, exploration), so the difference is that of the settings the folders differ in."""
+  (networks, exploration), so the difference is that of the settings the folders differ in.
+  The flags count, per side, the paired agents that never reached the goal in their own last
+  quarter or have a module that never trained: they are in the differences, not hidden."""
   a, b = pathlib.Path(a), pathlib.Path(b)
   root_a, root_b = _root_seed(a), _root_seed(b)
   if root_a != root_b:
     raise TableError(f"{a} and {b} ran from root seeds {root_a} and {root_b}: their seeds "
                      "are not paired")
-  columns = ("label", "method", "seed", *(c for _, c, _ in PAIRED_METRICS))
+  columns = ("label", "method", "seed", "untrained_module",
+             *(c for _, c, _ in PAIRED_METRICS))
   per_seed = []
   for folder in (a, b):
     _check_current(folder, _rows(folder, "summary.csv", SUMMARY_COLUMNS))
@@ -226,16 +229,25 @@ def paired_table(a, b, methods=None) -> str:
   adjusted = {name: stats.holm([d["p"] for d in diffs[name]]) for name in diffs}
   lines = [f"A = {a}, B = {b}; A - B over the seeds both ran [95% paired t interval] (p, "
            "Holm's p over the configurations)", "",
-           "| configuration | seeds | " + " | ".join(n for n, _, _ in PAIRED_METRICS) + " |",
-           "|---|---|" + "---|" * len(PAIRED_METRICS)]
+           "| configuration | seeds | " + " | ".join(n for n, _, _ in PAIRED_METRICS)
+           + " | flags |",
+           "|---|---|" + "---|" * (len(PAIRED_METRICS) + 1)]
   for i, x in enumerate(labels):
+    flags = []
+    for side, agents in zip("AB", per_seed):
+      paired = [agents[x][j] for j in seeds[x]]
+      zero = sum(float(r["success_own_last_quarter"]) == 0 for r in paired)
+      untrained = sum(r["untrained_module"] == "True" for r in paired)
+      said = [f"{zero} at 0 success"] * bool(zero) + [f"{untrained} untrained"] * bool(untrained)
+      if said:
+        flags.append(f"{side}: {', '.join(said)}")
     cells = []
     for name, _, digits in PAIRED_METRICS:
       d, ph = diffs[name][i], adjusted[name][i]
       cells.append("-" if not np.isfinite(d["p"]) else
                    f"{d['difference']:+.{digits}f} [{d['low']:+.{digits}f}, "
                    f"{d['high']:+.{digits}f}] (p {d['p']:.3f}, Holm {ph:.3f})")
-    lines.append(f"| {x} | {len(seeds[x])} | " + " | ".join(cells) + " |")
+    lines.append(f"| {x} | {len(seeds[x])} | " + " | ".join(cells) + f" | {'; '.join(flags)} |")
   return "\n".join(lines) + "\n"
 
 

@@ -293,3 +293,24 @@ def test_the_reports_verdicts_are_the_folders():
   for claim, for_sql, word, evidence in said:
     assert three_room[claim, "sql" if for_sql else None] == (word, evidence), claim
   assert _quoted_statistics(prose, "fig7_fast_three_room") == 8
+
+
+def test_the_reports_paired_comparisons_are_softdmp_compare():
+  """The differences [intervals] the report quotes from `softdmp compare A B` (the paper's
+  gamma against 0.99) are cells of `paired_table(A, B)`, rounded as quoted."""
+  from softdmp_jax.analysis.tables import paired_table
+
+  text = " ".join((ROOT / "docs" / "reproduction.md").read_text().splitlines())
+  triple = r"([+-]?\d[\d.]*) \[([+-]?[\d.]+), ([+-]?[\d.]+)\]"
+  checked = 0
+  for a, b, methods in (("fig7_paper_umaze_gamma09", "fig7_paper_umaze", ["dqn", "sql"]),):
+    command = f"softdmp compare docs/results/{a} docs/results/{b}"
+    start = text.index(command)
+    paragraph = text[start:text.index("**", start)]
+    cells = re.findall(triple, paired_table(ROOT / "docs" / "results" / a,
+                                            ROOT / "docs" / "results" / b, methods))
+    for quote in re.findall(triple, paragraph):
+      assert any(all(map(_agrees, quote, cell)) for cell in cells), (a, quote)
+      checked += 1
+  assert checked == 3
+

@@ -417,8 +417,8 @@ def test_compare_pairs_two_sweeps_by_seed(tmaze_sweep, tmp_path, capsys):
   """`softdmp compare A B` gives, per configuration both ran, the mean per-seed difference
   A - B of the agents' own-last-quarter metrics with scipy's paired t interval and p-value,
   Holm's correction over the configurations compared (`--methods`), flags each side's agents
-  at 0 success or with an untrained module, and refuses folders of different root seeds, whose
-  seeds are not paired."""
+  at 0 success or with an untrained module, names the settings the folders differ in, and
+  refuses folders of different root seeds, whose seeds are not paired."""
   from scipy import stats as st
 
   a, b = tmp_path / "a", tmp_path / "b"
@@ -455,6 +455,14 @@ def test_compare_pairs_two_sweeps_by_seed(tmaze_sweep, tmp_path, capsys):
   zero = sum(float(r["success_own_last_quarter"]) == 0 for r in sql0)
   assert rows["sql eta=0"][-1] == (f"A: {zero} at 0 success; B: {zero} at 0 success, "
                                    "1 untrained |")
+  assert "A and B have the same settings" in out.read_text()
+  cfg = json.loads((a / "config.json").read_text())
+  greedy = json.dumps(cfg["learning"].get("behaviour"))
+  cfg["learning"]["behaviour"] = "soft"
+  (a / "config.json").write_text(json.dumps(cfg))
+  assert cli.main(["compare", str(a), str(b)]) == 0
+  said = f'Settings A and B differ in: learning.behaviour ("soft" / {greedy})\n'
+  assert said in capsys.readouterr().out
   cfg = json.loads((b / "config.json").read_text())
   cfg["learning"]["seed"] += 1
   (b / "config.json").write_text(json.dumps(cfg))

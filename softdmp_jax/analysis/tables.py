@@ -186,11 +186,24 @@ PAIRED_METRICS = (("success", "success_own_last_quarter", 2),
                   ("collisions", "collisions_own_last_quarter", 1))
 
 
-def _root_seed(folder: pathlib.Path):
+def _config(folder: pathlib.Path) -> dict:
   path = folder / "config.json"
   if not path.is_file():
     raise TableError(f"{folder}: no config.json (a finished maze sweep writes one)")
-  return json.loads(path.read_text())["learning"]["seed"]
+  return json.loads(path.read_text())
+
+
+def _settings_apart(config_a: dict, config_b: dict) -> list[str]:
+  """The settings (section.key) two sweeps' configs give different values, but their names."""
+  def flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+      out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+    return out
+  fa, fb = flat(config_a), flat(config_b)
+  show = lambda v: "-" if v is None else (s if len(s := json.dumps(v)) <= 40 else s[:37] + "...")
+  return [f"{k} ({show(fa.get(k))} / {show(fb.get(k))})" for k in sorted({*fa, *fb})
+          if fa.get(k) != fb.get(k) and k not in ("experiment.name", "experiment.description")]
 
 
 def paired_table(a, b, methods=None) -> str:
@@ -199,11 +212,13 @@ def paired_table(a, b, methods=None) -> str:
   minus b's, its 95% paired t interval and p-value (`stats.difference`), and Holm's correction
   over the configurations within the metric. Each agent's own last quarter of episodes.
   Pairing needs one root seed (`learning.seed`): seed j of both then starts from the same key
-  (networks, exploration), so the difference is that of the settings the folders differ in.
+  (networks, exploration), so the difference is that of the settings the folders differ in,
+  which the table names (from each folder's config.json).
   The flags count, per side, the paired agents that never reached the goal in their own last
   quarter or have a module that never trained: they are in the differences, not hidden."""
   a, b = pathlib.Path(a), pathlib.Path(b)
-  root_a, root_b = _root_seed(a), _root_seed(b)
+  config_a, config_b = _config(a), _config(b)
+  root_a, root_b = config_a["learning"]["seed"], config_b["learning"]["seed"]
   if root_a != root_b:
     raise TableError(f"{a} and {b} ran from root seeds {root_a} and {root_b}: their seeds "
                      "are not paired")
@@ -227,8 +242,12 @@ def paired_table(a, b, methods=None) -> str:
                   for x in labels]
            for name, column, _ in PAIRED_METRICS}
   adjusted = {name: stats.holm([d["p"] for d in diffs[name]]) for name in diffs}
+  apart = _settings_apart(config_a, config_b)
   lines = [f"A = {a}, B = {b}; A - B over the seeds both ran [95% paired t interval] (p, "
            "Holm's p over the configurations)", "",
+           "Settings A and B differ in: " + "; ".join(apart) if apart else
+           "A and B have the same settings: their differences are float rounding (batches of "
+           "another size) alone", "",
            "| configuration | seeds | " + " | ".join(n for n, _, _ in PAIRED_METRICS)
            + " | flags |",
            "|---|---|" + "---|" * (len(PAIRED_METRICS) + 1)]

@@ -369,7 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
 
   sp = sub.add_parser("compare", help="two finished maze sweeps of one root seed, paired by "
                       "seed: per configuration both ran, the difference of its agents' "
-                      "success, steps and collisions, with intervals and Holm's p-values")
+                      "success, steps and collisions, with intervals and Holm's p-values, "
+                      "each side's agents at 0 success, and the settings A and B differ in")
   sp.add_argument("folder", nargs=2, metavar=("A", "B"),
                   help="results folders (A - B is reported)")
   sp.add_argument("--methods", metavar="M[,M...]",

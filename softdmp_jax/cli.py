@@ -128,7 +128,7 @@ def _cmd_table(args) -> int:
 
   try:
     if args.command == "compare":
-      text = paired_table(*args.folder, parse_methods(args.methods))
+      text = paired_table(args.a, args.b, parse_methods(args.methods))
     else:
       text = tables(args.folder)
   except (TableError, ConfigError) as err:
@@ -371,8 +371,9 @@ def build_parser() -> argparse.ArgumentParser:
                       "seed: per configuration both ran, the difference of its agents' "
                       "success, steps and collisions, with intervals and Holm's p-values, "
                       "each side's agents at 0 success, and the settings A and B differ in")
-  sp.add_argument("folder", nargs=2, metavar=("A", "B"),
-                  help="results folders (A - B is reported)")
+  # two positionals, not nargs=2 with a tuple metavar, which argparse's help cannot print
+  sp.add_argument("a", metavar="A", help="a results folder (A - B is reported)")
+  sp.add_argument("b", metavar="B", help="the results folder it is paired with")
   sp.add_argument("--methods", metavar="M[,M...]",
                   help="compare only these methods' configurations (dqn,sql); Holm's "
                   "correction runs over the configurations compared")

@@ -12,6 +12,23 @@ from softdmp_jax import cli, results
 from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config, load_spec, saved_spec
 
 
+def test_every_command_prints_its_help():
+  """`softdmp CMD --help` formats for every command (argparse cannot print some argument
+  layouts, e.g. a tuple metavar of a positional, and fails only when asked for help)."""
+  import argparse
+
+  def walk(parser, path):
+    yield path, parser
+    for action in parser._actions:
+      if isinstance(action, argparse._SubParsersAction):
+        for name, sub in action.choices.items():
+          yield from walk(sub, [*path, name])
+
+  helps = {" ".join(path): p.format_help() for path, p in walk(cli.build_parser(), [])}
+  assert {"compare", "sweep", "bench"} <= set(helps) and len(helps) > 10
+  assert all(h.startswith("usage: softdmp") for h in helps.values())
+
+
 @pytest.mark.parametrize("override, fragment", [
     ("qvi.gamma=1.0", "qvi.gamma: gamma must lie in [0, 1)"),
     ("qvi.gamma=-0.1", "qvi.gamma: gamma must lie in [0, 1)"),

@@ -194,7 +194,8 @@ def _config(folder: pathlib.Path) -> dict:
 
 
 def _settings_apart(config_a: dict, config_b: dict) -> list[str]:
-  """The settings (section.key) two sweeps' configs give different values, but their names."""
+  """The settings (section.key, with both values) in which two sweeps' configs differ, other
+  than their names."""
   def flat(d, prefix=""):
     out = {}
     for k, v in d.items():
@@ -246,8 +247,8 @@ def paired_table(a, b, methods=None) -> str:
   lines = [f"A = {a}, B = {b}; A - B over the seeds both ran [95% paired t interval] (p, "
            "Holm's p over the configurations)", "",
            "Settings A and B differ in: " + "; ".join(apart) if apart else
-           "A and B have the same settings: their differences are float rounding (batches of "
-           "another size) alone", "",
+           "A and B have the same settings: their differences come from float rounding alone "
+           "(another batch size or device)", "",
            "| configuration | seeds | " + " | ".join(n for n, _, _ in PAIRED_METRICS)
            + " | flags |",
            "|---|---|" + "---|" * (len(PAIRED_METRICS) + 1)]

@@ -654,13 +654,18 @@ def test_joint_sweep_of_two_mazes_resumes_and_equals_each_alone(tmp_path, smoke)
   tmaze.write_text((SWEEP_DIR / "smoke_maze.toml").read_text().replace(
       'maze = "umaze"', 'maze = "tmaze"'))
 
+  said = []
+
   def log(msg):
+    said.append(msg.strip())
     if msg.strip().startswith("chunk 2/"):
       raise KeyboardInterrupt
 
   with pytest.raises(KeyboardInterrupt):
     run_maze_sweeps([load_config("smoke_maze"), load_config(str(tmaze))], tmp_path,
                      progress=False, log=log)
+  saving = next(i for i, m in enumerate(said) if m.startswith("saving the state after chunk 2 ("))
+  assert said[saving].endswith(" GiB) ...") and said[saving + 1].startswith("saved a checkpoint")
   for name in ("smoke_maze", "smoke_tmaze"):
     assert (np.load(tmp_path / name / "agents.partial.npz")["steps"] == 400).all()
   assert (tmp_path / "smoke_maze+smoke_tmaze" / "checkpoint").is_dir()

@@ -256,6 +256,10 @@ def _train(grid: Grid, share: slice, folder: ResultsFolder, *, progress: bool, l
     # state's own step count: a signal can land after a chunk finished, before it was timed)
     chunks_done = steps_done // dcfg.chunk_steps
     if interrupted and every and chunks_done > (ckpt.latest() or 0):
+      # a large grid's state (replay buffers) takes a while to write: say so before, so that
+      # a second Ctrl-C is not sent in the belief that nothing happens
+      log(f"  saving the state after chunk {chunks_done} ({state_bytes(state) / 2**30:.2f} "
+          "GiB) ...")
       save(chunks_done, state)
       log(f"  saved a checkpoint after chunk {chunks_done} to resume from")
     if keep and not interrupted and chunks_done > (ckpt.latest() or 0):

@@ -133,24 +133,32 @@ def same_config(path: pathlib.Path, cfg: dict) -> bool:
   return path.is_file() and json.loads(path.read_text()) == as_json(cfg)
 
 
+MISSING = object()  # config_differences' value where only one config has the key
+
+
+def config_differences(a, b, where: str = "") -> list[tuple[str, object, object]]:
+  """Every place two resolved configs (JSON-like) differ, in key order: (dotted path, a's
+  value, b's value), a value MISSING where only one of them has the key; [] if equal. Lists
+  of one length are compared item by item."""
+  if isinstance(a, dict) and isinstance(b, dict):
+    return [d for k in sorted(set(a) | set(b))
+            for d in config_differences(a.get(k, MISSING), b.get(k, MISSING), f"{where}{k}.")]
+  if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+    return [d for i, (x, y) in enumerate(zip(a, b))
+            for d in config_differences(x, y, f"{where}{i}.")]
+  return [] if a == b else [(where[:-1], a, b)]
+
+
 def first_difference(a, b, where: str = "") -> str | None:
   """Where two resolved configs (JSON-like) first differ, as "learning.alpha differs (0.025
   against 0.03)", or None if they are equal. Used wherever a saved config must match."""
-  if isinstance(a, dict) and isinstance(b, dict):
-    for k in sorted(set(a) | set(b)):
-      if k not in a or k not in b:
-        return f"{where}{k} is in only one of them"
-      d = first_difference(a[k], b[k], f"{where}{k}.")
-      if d:
-        return d
+  differences = config_differences(a, b, where)
+  if not differences:
     return None
-  if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-    for i, (x, y) in enumerate(zip(a, b)):
-      d = first_difference(x, y, f"{where}{i}.")
-      if d:
-        return d
-    return None
-  return None if a == b else f"{where[:-1]} differs ({a!r} against {b!r})"
+  path, x, y = differences[0]
+  if x is MISSING or y is MISSING:
+    return f"{path} is in only one of them"
+  return f"{path} differs ({x!r} against {y!r})"
 
 
 def save_npz(path: pathlib.Path, **arrays) -> None:

@@ -11,6 +11,7 @@ import pathlib
 
 import numpy as np
 
+from softdmp_jax import results
 from softdmp_jax.analysis import stats
 from softdmp_jax.analysis.claims import CLAIM_NAMES
 
@@ -194,17 +195,13 @@ def _config(folder: pathlib.Path) -> dict:
 
 
 def _settings_apart(config_a: dict, config_b: dict) -> list[str]:
-  """The settings (section.key, with both values) in which two sweeps' configs differ, other
-  than their names."""
-  def flat(d, prefix=""):
-    out = {}
-    for k, v in d.items():
-      out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
-    return out
-  fa, fb = flat(config_a), flat(config_b)
-  show = lambda v: "-" if v is None else (s if len(s := json.dumps(v)) <= 40 else s[:37] + "...")
-  return [f"{k} ({show(fa.get(k))} / {show(fb.get(k))})" for k in sorted({*fa, *fb})
-          if fa.get(k) != fb.get(k) and k not in ("experiment.name", "experiment.description")]
+  """The settings (dotted path, with both values; "-" where a config lacks it) in which two
+  sweeps' configs differ, other than their names."""
+  show = lambda v: "-" if v is results.MISSING else (
+      s if len(s := json.dumps(v)) <= 40 else s[:37] + "...")
+  return [f"{path} ({show(x)} / {show(y)})"
+          for path, x, y in results.config_differences(config_a, config_b)
+          if path not in ("experiment.name", "experiment.description")]
 
 
 def paired_table(a, b, methods=None) -> str:

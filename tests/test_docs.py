@@ -32,17 +32,11 @@ def test_the_reports_mechanism_table_is_the_folders():
   cannot leave the report with other numbers."""
   from softdmp_jax.analysis.tables import mechanism_table
 
-  cells = lambda line: [c.strip() for c in line.strip("|").split(" | ")]
   lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
-  top = next(i for i, line in enumerate(lines)
-             if line.startswith("| configuration | U-maze: from pi+"))
-  rows = []
-  for line in lines[top + 2:]:
-    if not line.startswith("| "):
-      break
-    rows.append(cells(line))
+  header = next(line for line in lines if line.startswith("| configuration | U-maze: from pi+"))
+  rows = list(map(_cells, _report_table(header)))
   for column, folder in ((1, "fig7_fast_umaze"), (5, "fig7_fast_tmaze")):
-    want = [cells(line)
+    want = [_cells(line)
             for line in mechanism_table(ROOT / "docs" / "results" / folder).splitlines()[2:]]
     assert len(rows) == len(want) == 11, folder
     for got, (_, window, plus, free, contact, walls, routed) in zip(rows, want):
@@ -117,6 +111,19 @@ def test_results_holds_only_the_listed_folders_and_stays_small():
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
 
 
+def _cells(line: str) -> list[str]:
+  """A markdown table row's cells, stripped."""
+  return [c.strip() for c in line.strip().strip("|").split(" | ")]
+
+
+def _report_table(header: str) -> list[str]:
+  """The body lines of docs/reproduction.md's table whose header line is `header`."""
+  lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
+  top = lines.index(header)
+  body = lines[top + 2:]
+  return body[:next((i for i, line in enumerate(body) if not line.startswith("| ")), len(body))]
+
+
 def _report_labels(label: str) -> list[str]:
   """The folder labels a report row names: "SQL 1e4 / 1e3 / 100" is three SQL rows and
   "softDMP-one (1e4, -1e4) / (1e3, -1e3)" two softDMP-one rows."""
@@ -142,14 +149,8 @@ def _check_report_table(header: str, columns: list, table) -> int:
   each of its columns to (folder, the folder table's columns it quotes, ", " between them). A
   row of one configuration quotes every number of those cells; a row of several ("a / b / c")
   the first number of each configuration's cell. Returns how many quotes agree."""
-  cells = lambda line: [c.strip().replace("**", "") for c in line.strip().strip("|").split(" | ")]
-  lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
-  top = lines.index(header)
-  rows = []
-  for line in lines[top + 2:]:
-    if not line.startswith("| "):
-      break
-    rows.append(cells(line))
+  cells = lambda line: [c.replace("**", "") for c in _cells(line)]
+  rows = [cells(line) for line in _report_table(header)]
   tables = {folder: {r[0]: r for r in map(cells, table(ROOT / "docs" / "results" / folder)
                                           .splitlines()[2:])}
             for folder in {f for f, _ in columns}}
@@ -259,7 +260,6 @@ def test_the_reports_verdicts_are_the_folders():
   """Every verdict word of the report's claim x maze tables, and its "final" or "provisional",
   is that of the folder's claims.csv, and so is every paired difference they quote, so a
   reanalysed folder cannot leave the report with another verdict."""
-  lines = (ROOT / "docs" / "reproduction.md").read_text().splitlines()
   tables = {"| claim | U-maze, fast task | T-maze, fast task |":
             [("fig7_fast_umaze", "final"), ("fig7_fast_tmaze", "final")],
             "| claim | U-maze | T-maze | three-room |":
@@ -267,24 +267,23 @@ def test_the_reports_verdicts_are_the_folders():
              ("fig7_paper_three_room", "provisional")]}
   checked = differences = 0
   for header, columns in tables.items():
-    top = lines.index(header)
-    rows = [line.strip("|").split(" | ") for line in lines[top + 2:top + 6]]
-    assert [r[0].strip()[:2] for r in rows] == ["1.", "2.", "3.", "4."], header
-    for folder, evidence in columns:
-      assert len(_folder_verdicts(folder)) == 6, folder
+    rows = list(map(_cells, _report_table(header)))
+    assert [r[0][:2] for r in rows] == ["1.", "2.", "3.", "4."], header
+    verdicts = {folder: _folder_verdicts(folder) for folder, _ in columns}
+    assert all(len(v) == 6 for v in verdicts.values()), header
     for row in rows:
-      claim = row[0].strip()[0]
+      claim = row[0][0]
       for cell, (folder, evidence) in zip(row[1:], columns, strict=True):
-        quoted = _cell_verdicts(claim, cell.strip())
+        quoted = _cell_verdicts(claim, cell)
         assert quoted, (folder, claim, cell)
         for key, word in quoted.items():
-          assert _folder_verdicts(folder)[key] == (word, evidence), (folder, key, cell[:80])
+          assert verdicts[folder][key] == (word, evidence), (folder, key, cell[:80])
           checked += 1
         differences += _quoted_statistics(cell, folder)
   assert checked == 30
   assert differences == 19
   # the fast three-room maze's verdicts are prose: "claim 1 **mixed, final**"
-  text = " ".join(lines)
+  text = " ".join((ROOT / "docs" / "reproduction.md").read_text().splitlines())
   start = text.index("Verdicts: claim 1", text.index("**The three-room maze, fast task"))
   prose = text[start:text.index("No MaxPain agent learns this maze", start)]
   three_room = _folder_verdicts("fig7_fast_three_room")

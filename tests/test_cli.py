@@ -984,12 +984,11 @@ def test_the_preregistered_grids_are_the_papers_17_configurations_on_held_out_se
     assert cfg["learning"]["seeds"] >= 10 and cfg["learning"]["seed"] not in PROBE_ROOT_SEEDS
     assert len({r["behaviour"] or cfg["learning"]["behaviour"] for r in runs}) == 1, name
   assert grids["fast_umaze_soft"]["learning"]["behaviour"] == "soft"
-  # the soft grid is the greedy one but for the reading and the physics preset it steps with
-  soft, greedy = grids["fast_umaze_soft"], grids["fast_umaze"]
-  differ = {(sec, k) for sec in ("env", "learning") for k in greedy[sec]
-            if soft[sec][k] != greedy[sec][k]}
-  assert differ == {("env", "solver_loop"), ("env", "cholesky"), ("learning", "behaviour")}
-  assert soft["run"] == greedy["run"]
+  # the soft grid is the greedy one (its runs too) but for the reading and the physics preset
+  differ = results.config_differences(grids["fast_umaze_soft"], grids["fast_umaze"])
+  assert [path for path, _, _ in differ] == ["env.cholesky", "env.solver_loop",
+                                             "experiment.description", "experiment.name",
+                                             "learning.behaviour"]
   assert {c["env"]["maze"] for c in grids.values()} == {"umaze", "tmaze", "three_room"}
   # the paper's task: its speed and period, gamma 0.99 for DQN, SQL and Q+ but in the record
   paper = {k: c for k, c in grids.items() if k.startswith("paper_")}

@@ -109,6 +109,8 @@ def test_results_holds_only_the_listed_folders_and_stays_small():
 
 
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
+# a quoted "difference [low, high]", each with an optional sign
+_TRIPLE = r"([+-]?\d[\d.]*) \[([+-]?[\d.]+), ([+-]?[\d.]+)\]"
 
 
 def _cells(line: str) -> list[str]:
@@ -246,7 +248,7 @@ def _quoted_statistics(text: str, folder: str) -> int:
     for value in values.split(", "):
       assert any(_agrees(value, r["p_value" if column == "p" else "p_holm"]) for r in table), \
           (folder, column, value)
-  quotes = re.findall(r"([+-]?\d[\d.]*) \[([+-]?[\d.]+), ([+-]?[\d.]+)\]", text)
+  quotes = re.findall(_TRIPLE, text)
   for quote in quotes:
     quote = tuple(q.lstrip("+") for q in quote)
     negate = lambda q: q[1:] if q.startswith("-") else "-" + q
@@ -300,15 +302,14 @@ def test_the_reports_paired_comparisons_are_softdmp_compare():
   from softdmp_jax.analysis.tables import paired_table
 
   text = " ".join((ROOT / "docs" / "reproduction.md").read_text().splitlines())
-  triple = r"([+-]?\d[\d.]*) \[([+-]?[\d.]+), ([+-]?[\d.]+)\]"
   checked = 0
   for a, b, methods in (("fig7_paper_umaze_gamma09", "fig7_paper_umaze", ["dqn", "sql"]),):
     command = f"softdmp compare docs/results/{a} docs/results/{b}"
     start = text.index(command)
     paragraph = text[start:text.index("**", start)]
-    cells = re.findall(triple, paired_table(ROOT / "docs" / "results" / a,
+    cells = re.findall(_TRIPLE, paired_table(ROOT / "docs" / "results" / a,
                                             ROOT / "docs" / "results" / b, methods))
-    for quote in re.findall(triple, paragraph):
+    for quote in re.findall(_TRIPLE, paragraph):
       assert any(all(map(_agrees, quote, cell)) for cell in cells), (a, quote)
       checked += 1
   assert checked == 3

@@ -10,6 +10,7 @@ import pytest
 
 from softdmp_jax import cli, results
 from softdmp_jax.config import SWEEP_DIR, ConfigError, load_config, load_spec, saved_spec
+from softdmp_jax.spec import ABSENT_MEANS
 
 
 def test_every_command_prints_its_help():
@@ -477,6 +478,11 @@ def test_compare_pairs_two_sweeps_by_seed(tmaze_sweep, tmp_path, capsys):
   greedy = json.dumps(cfg["learning"].get("behaviour"))
   cfg["learning"]["behaviour"] = "soft"
   (a / "config.json").write_text(json.dumps(cfg))
+  old = json.loads((b / "config.json").read_text())  # B as written before ABSENT_MEANS' keys
+  dropped = [old[section].pop(key) for section, keys in ABSENT_MEANS.items()
+             for key, value in keys.items() if old[section][key] == value]
+  assert len(dropped) >= 6
+  (b / "config.json").write_text(json.dumps(old))
   assert cli.main(["compare", str(a), str(b)]) == 0
   said = f'Settings A and B differ in: learning.behaviour ("soft" / {greedy})\n'
   assert said in capsys.readouterr().out

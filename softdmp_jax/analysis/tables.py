@@ -12,6 +12,7 @@ import pathlib
 import numpy as np
 
 from softdmp_jax import results
+from softdmp_jax.spec import completed
 from softdmp_jax.analysis import stats
 from softdmp_jax.analysis.claims import CLAIM_NAMES
 
@@ -191,7 +192,8 @@ def _config(folder: pathlib.Path) -> dict:
   path = folder / "config.json"
   if not path.is_file():
     raise TableError(f"{folder}: no config.json (a finished maze sweep writes one)")
-  return json.loads(path.read_text())
+  # a key the file predates reads as the value every run without it had, not as a difference
+  return completed(json.loads(path.read_text()))
 
 
 def _settings_apart(config_a: dict, config_b: dict) -> list[str]:

@@ -193,6 +193,8 @@ def test_the_reports_configuration_tables_are_the_folders():
                              configuration_table) > 80
   assert _check_report_table("| configuration | success | steps | collisions |",
                              per_maze("fig7_fast_three_room"), configuration_table) > 20
+  assert _check_report_table("| configuration | soft success | steps | collisions |",
+                             per_maze("fig7_fast_umaze_soft"), configuration_table) > 45
   mazes = ("fig7_paper_umaze", "fig7_paper_tmaze", "fig7_paper_three_room")
   assert _check_report_table(fast + " three-room success | steps | collisions |",
                              per_maze(*mazes), configuration_table) > 150
@@ -284,33 +286,83 @@ def test_the_reports_verdicts_are_the_folders():
         differences += _quoted_statistics(cell, folder)
   assert checked == 30
   assert differences == 19
-  # the fast three-room maze's verdicts are prose: "claim 1 **mixed, final**"
+  # the fast three-room maze's and the soft-acting U-maze's verdicts are prose: "claim 1
+  # **mixed, final**", "claim 3 for SQL **contradicted, provisional**"
   text = " ".join((ROOT / "docs" / "reproduction.md").read_text().splitlines())
-  start = text.index("Verdicts: claim 1", text.index("**The three-room maze, fast task"))
-  prose = text[start:text.index("No MaxPain agent learns this maze", start)]
-  three_room = _folder_verdicts("fig7_fast_three_room")
-  said = re.findall(rf"[Cc]laim (\d)( for SQL)? \*\*{_VERDICT}, (final|provisional)\*\*", prose)
-  assert len(said) == 3
-  for claim, for_sql, word, evidence in said:
-    assert three_room[claim, "sql" if for_sql else None] == (word, evidence), claim
-  assert _quoted_statistics(prose, "fig7_fast_three_room") == 8
+  for folder, section, end, claims, quoted in (
+      ("fig7_fast_three_room", "**The three-room maze, fast task",
+       "No MaxPain agent learns this maze", 3, 8),
+      ("fig7_fast_umaze_soft", "**The U-maze acting soft", "Acting soft, SQL 0", 6, 8)):
+    start = text.index("Verdicts: claim 1", text.index(section))
+    prose = text[start:text.index(end, start)]
+    verdicts = _folder_verdicts(folder)
+    said = re.findall(rf"[Cc]laim (\d)(?: for ({'|'.join(_METHODS)}))? \*\*{_VERDICT}, "
+                      r"(final|provisional)\*\*", prose)
+    assert len(said) == claims, folder
+    for claim, method, word, evidence in said:
+      assert verdicts[claim, _METHODS.get(method)] == (word, evidence), (folder, claim, method)
+    assert _quoted_statistics(prose, folder) == quoted, folder
+
+
+def test_the_readmes_verdict_table_is_the_folders():
+  """The README's Fig 7 table quotes each grid's best configuration (`softdmp table`'s bold
+  row, its success as printed) and every verdict of its claims.csv, "(p)" where it is
+  provisional, so a reanalysed folder cannot leave the front page with another verdict."""
+  from softdmp_jax.analysis.tables import configuration_table
+
+  lines = (ROOT / "README.md").read_text().splitlines()
+  top = next(i for i, line in enumerate(lines) if line.startswith("| claim | fast task: U-maze"))
+  rows = [_cells(line) for line in lines[top + 2:top + 8]]
+  folders = ("fig7_fast_umaze", "fig7_fast_tmaze", "fig7_fast_three_room",
+             "fig7_fast_umaze_soft", "fig7_paper_umaze", "fig7_paper_tmaze",
+             "fig7_paper_three_room")
+  assert len(_cells(lines[top])) == len(folders) + 1
+  assert [r[0][:2] for r in rows] == ["be", "1.", "2.", "3.", "3.", "4."]
+  checked = 0
+  for column, folder in enumerate(folders, start=1):
+    best = [_cells(line.replace("**", "")) for line in
+            configuration_table(ROOT / "docs" / "results" / folder).splitlines()[2:]
+            if "| **" in line]  # the table's bold row
+    label, success = re.fullmatch(r"(.+) (\d\.\d\d \[.+\])", rows[0][column]).groups()
+    assert len(best) == 1 and [best[0][0]] == _report_labels(label), (folder, best)
+    assert best[0][1] == success, (folder, best)
+    verdicts = _folder_verdicts(folder)
+    for row in rows[1:]:
+      cell = row[column]
+      evidence = "provisional" if cell.endswith(" (p)") else "final"
+      words = cell.removesuffix(" (p)")
+      if row[0].startswith("3. SQL"):
+        said = {("3", "sql"): words}
+      elif row[0].startswith("3."):  # "both contradicted", "sep contradicted, one tie" or one word
+        each = dict(part.split(" ") for part in words.split(", ")) if ", " in words else {}
+        both = words.removeprefix("both ")
+        said = {("3", "softdmp_one"): each.get("one", both),
+                ("3", "softdmp_sep"): each.get("sep", both)}
+      else:
+        said = {(row[0][0], None): words}
+      for key, word in said.items():
+        assert verdicts[key] == (word, evidence), (folder, key, cell)
+        checked += 1
+  assert checked == 7 * 6
 
 
 def test_the_reports_paired_comparisons_are_softdmp_compare():
   """The differences [intervals] the report quotes from `softdmp compare A B` (the paper's
-  gamma against 0.99) are cells of `paired_table(A, B)`, rounded as quoted."""
+  gamma against 0.99, soft acting against greedy) are cells of `paired_table(A, B)`, rounded
+  as quoted."""
   from softdmp_jax.analysis.tables import paired_table
 
   text = " ".join((ROOT / "docs" / "reproduction.md").read_text().splitlines())
-  checked = 0
-  for a, b, methods in (("fig7_paper_umaze_gamma09", "fig7_paper_umaze", ["dqn", "sql"]),):
+  for a, b, methods, quoted in (
+      ("fig7_paper_umaze_gamma09", "fig7_paper_umaze", ["dqn", "sql"], 3),
+      ("fig7_fast_umaze_soft", "fig7_fast_umaze", None, 4)):
     command = f"softdmp compare docs/results/{a} docs/results/{b}"
     start = text.index(command)
     paragraph = text[start:text.index("**", start)]
     cells = re.findall(_TRIPLE, paired_table(ROOT / "docs" / "results" / a,
                                             ROOT / "docs" / "results" / b, methods))
-    for quote in re.findall(_TRIPLE, paragraph):
+    quotes = re.findall(_TRIPLE, paragraph)
+    for quote in quotes:
       assert any(all(map(_agrees, quote, cell)) for cell in cells), (a, quote)
-      checked += 1
-  assert checked == 3
+    assert len(quotes) == quoted, a
 

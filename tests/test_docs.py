@@ -333,7 +333,7 @@ def test_the_readmes_verdict_table_is_the_folders():
       words = cell.removesuffix(" (p)")
       if row[0].startswith("3. SQL"):
         said = {("3", "sql"): words}
-      elif row[0].startswith("3."):  # "both contradicted", "sep contradicted, one tie" or one word
+      elif row[0].startswith("3."):  # "both X", "sep X, one Y" or one word for both
         each = dict(part.split(" ") for part in words.split(", ")) if ", " in words else {}
         both = words.removeprefix("both ")
         said = {("3", "softdmp_one"): each.get("one", both),

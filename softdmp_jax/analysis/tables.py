@@ -12,9 +12,9 @@ import pathlib
 import numpy as np
 
 from softdmp_jax import results
-from softdmp_jax.spec import completed
 from softdmp_jax.analysis import stats
 from softdmp_jax.analysis.claims import CLAIM_NAMES
+from softdmp_jax.spec import completed
 
 # summary.csv's columns that the configuration table reads (summaries.summarize writes them)
 SUMMARY_COLUMNS = ("label", "seeds", "episodes_mean", "success_own_last_quarter",
